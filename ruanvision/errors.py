@@ -1,0 +1,79 @@
+"""The one exception tree of ruanvision.
+
+Every error a user can cause is a :class:`RuanvisionError`; the CLI prints its
+message as one line and exits with status 2. Library errors are wrapped with
+``raise ... from exc`` so that the cause stays in the traceback for developers::
+
+    RuanvisionError
+    ├── RigFileError            a rig file is missing, unreadable or invalid
+    ├── ConfigurationError      a configuration code or spring name is malformed
+    │   └── UnsafeConfigurationError   all three springs of one segment
+    ├── InputError              a user-supplied file or value is unusable
+    ├── CameraError             a camera source failed to deliver a frame
+    ├── TrackingError           the tracker could not run on its input
+    ├── DriverError             the SMA driver link
+    │   ├── DriverTimeout          no answer within the timeout
+    │   ├── DriverProtocolError    a malformed or unexpected reply
+    │   ├── DriverRefused          the device answered with an error
+    │   └── DriverDisconnected     the port went away
+    ├── CampaignError           a campaign cannot start or resume
+    └── DatasetError            a dataset, matrix or prediction is unusable
+"""
+
+from __future__ import annotations
+
+
+class RuanvisionError(Exception):
+    """Base of every error a user of ruanvision can cause or meet."""
+
+
+class RigFileError(RuanvisionError):
+    """A rig file is missing, unreadable or violates the rig-file contract."""
+
+
+class ConfigurationError(RuanvisionError, ValueError):
+    """A configuration code (``A/BC``), state or spring name is malformed."""
+
+
+class UnsafeConfigurationError(ConfigurationError):
+    """A configuration would heat all three springs of one segment."""
+
+
+class InputError(RuanvisionError):
+    """A user-supplied file or value cannot be used (missing image, bad size...)."""
+
+
+class CameraError(RuanvisionError):
+    """A camera source could not open or deliver a frame."""
+
+
+class TrackingError(RuanvisionError):
+    """The tracker could not run on its input (not: a ring was not found)."""
+
+
+class DriverError(RuanvisionError):
+    """Any failure of the link to the SMA driver."""
+
+
+class DriverTimeout(DriverError):
+    """The driver did not answer within the timeout."""
+
+
+class DriverProtocolError(DriverError):
+    """The driver sent a malformed, corrupted or unexpected line."""
+
+
+class DriverRefused(DriverError):
+    """The driver answered a command with an error reply."""
+
+
+class DriverDisconnected(DriverError):
+    """The serial port disappeared (cable pulled, device reset)."""
+
+
+class CampaignError(RuanvisionError):
+    """A campaign cannot start, continue or resume."""
+
+
+class DatasetError(RuanvisionError):
+    """A dataset, matrix or prediction file is missing or malformed."""

@@ -1,0 +1,69 @@
+"""The optional tables of a rig file, with their documented defaults.
+
+Each table is a frozen dataclass; every field is a key of the table, with its
+default and a one-line doc (``ruanvision rig keys`` prints them all). A rig file
+without the table gets every default; unknown keys are an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .tables import setting
+
+
+@dataclass(frozen=True)
+class SimRenderSettings:
+    """``[sim.render]``: how the simulated cameras draw the scene."""
+
+    background_rgb: tuple[int, int, int] = setting(
+        (52, 56, 62), "backdrop colour behind the robot (0-255)", minimum=0, maximum=255)
+    body_rgb: tuple[int, int, int] = setting(
+        (226, 220, 204), "pale silicone of the segments (0-255)", minimum=0, maximum=255)
+    disc_rgb: tuple[int, int, int] = setting(
+        (244, 244, 238), "PLA joint discs (0-255)", minimum=0, maximum=255)
+    base_rgb: tuple[int, int, int] = setting(
+        (96, 98, 104), "the fixed base mount (0-255)", minimum=0, maximum=255)
+    light_dir: tuple[float, float, float] = setting(
+        (-0.45, -0.55, -0.70), "direction toward the key light, world frame (normalised)")
+    ambient: float = setting(0.38, "ambient share of the lighting", minimum=0.0, maximum=1.0)
+    diffuse: float = setting(0.62, "diffuse (Lambert) share of the lighting", minimum=0.0)
+    specular: float = setting(0.10, "specular highlight strength", minimum=0.0)
+    exposure: float = setting(1.0, "exposure multiplier: above 1 brightens and clips", positive=True)
+    noise_std: float = setting(2.0, "sensor noise, standard deviation in 8-bit levels", minimum=0.0)
+    blur_px: float = setting(0.6, "lens blur, Gaussian sigma in pixels (0 = none)", minimum=0.0)
+    supersample: int = setting(3, "antialiasing: samples per pixel along each axis",
+                               minimum=1, maximum=6)
+    facets: int = setting(64, "facets around the body's circumference", minimum=12, maximum=256)
+    disc_thickness_mm: float = setting(2.0, "thickness of each joint disc", minimum=0.0)
+    disc_overhang_mm: float = setting(1.0, "how far the discs stand out of the body", minimum=0.0)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """``[sim]``: the simulated robot. Per-spring arrays have one row per segment
+    (base first) of three values (springs A, B, C); left out, the built-in rows
+    tuned to the paper's measured workspace are used (segments beyond the third
+    reuse the third row)."""
+
+    seed: int = setting(0, "seed of the repeat-to-repeat scatter; runs repeat exactly", minimum=0)
+    spring_bend_deg: tuple[tuple[float, ...], ...] | None = setting(
+        None, "bend of a free, unloaded segment from each fully contracted spring", minimum=0.0)
+    spring_shortening_mm: tuple[tuple[float, ...], ...] | None = setting(
+        None, "axial shortening of the segment from each fully contracted spring", minimum=0.0)
+    pair_gain: float = setting(
+        1.0, "bend of two springs together relative to the vector sum of each alone", positive=True)
+    bending_stiffness_nmm2: float = setting(
+        7.4e4, "bending stiffness EI of the silicone body", positive=True)
+    weight_n_per_mm: float = setting(
+        6.0e-3, "weight of the body per millimetre of length (gravity sag)", minimum=0.0)
+    tip_load_n: float = setting(0.02, "extra weight at the tip (end disc, ring)", minimum=0.0)
+    heat_tau_s: float = setting(1.6, "SMA heating time constant", positive=True)
+    cool_tau_s: float = setting(5.0, "SMA cooling time constant", positive=True)
+    scatter_strength: float = setting(
+        0.012, "repeat-to-repeat relative scatter of each spring's effect", minimum=0.0)
+    scatter_bend_deg: float = setting(
+        0.15, "repeat-to-repeat scatter of each segment's bend", minimum=0.0)
+    hysteresis_bend_deg: float = setting(
+        0.3, "play of each segment's bend: the pose lags reversals by this much", minimum=0.0)
+    render: SimRenderSettings = SimRenderSettings()
