@@ -25,7 +25,7 @@ class SimRenderSettings:
     base_rgb: tuple[int, int, int] = setting(
         (96, 98, 104), "the fixed base mount (0-255)", minimum=0, maximum=255)
     light_dir: tuple[float, float, float] = setting(
-        (-0.45, -0.55, -0.70), "direction toward the key light, world frame (normalised)")
+        (-0.55, 0.45, -0.70), "direction toward the key light, world frame (normalised)")
     ambient: float = setting(0.38, "ambient share of the lighting", minimum=0.0, maximum=1.0)
     diffuse: float = setting(0.62, "diffuse (Lambert) share of the lighting", minimum=0.0)
     specular: float = setting(0.10, "specular highlight strength", minimum=0.0)

@@ -9,7 +9,7 @@ import pandas as pd
 
 from ..rig import resolve_rig
 from ..sim.workspace import PAPER_WORKSPACE, paper_comparison, sweep
-from . import add_rig_argument
+from . import add_rig_argument, sim_render
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,10 +25,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.add_argument("--json", action="store_true", help="print the ranges as JSON")
     w.add_argument("--csv", metavar="PATH", help="also write every configuration's poses")
     w.set_defaults(func=run_workspace)
-    try:
-        from . import sim_render
-    except ImportError:  # the renderer lands with its own module
-        return
     sim_render.register(ss)
 
 
