@@ -186,7 +186,6 @@ class CameraRenderer:
         # Ring vertices: (K, F, 3), each ring at the radius of the piece it bounds.
         dirs = (rots[:, :, 0][:, None, :] * scene.cos_sin[None, :, 0:1]
                 + rots[:, :, 1][:, None, :] * scene.cos_sin[None, :, 1:2])
-        radius = scene.radius_mm * scene.facet_scale
         polys: list[tuple[np.ndarray, np.ndarray, float]] = []
         # Tube facets piece by piece (discs are wider pieces of the same tube).
         r_lo = np.concatenate([scene.piece_radius, scene.piece_radius[-1:]])
@@ -284,7 +283,7 @@ class CameraRenderer:
         s = self.scene.settings
         h, w = img.shape[:2]
         if s.blur_px > 0 and roi is not None:
-            m = int(math.ceil(4 * s.blur_px)) + 1
+            m = math.ceil(4 * s.blur_px) + 1
             x0, y0, x1, y1 = max(0, roi[0] - m), max(0, roi[1] - m), min(w, roi[2] + m), min(h, roi[3] + m)
             img[y0:y1, x0:x1] = cv2.GaussianBlur(img[y0:y1, x0:x1], (0, 0), s.blur_px)
         gain = s.exposure if exposure is None else exposure
