@@ -33,7 +33,7 @@ class SimRenderSettings:
     noise_std: float = setting(2.0, "sensor noise, standard deviation in 8-bit levels", minimum=0.0)
     blur_px: float = setting(0.6, "lens blur, Gaussian sigma in pixels (0 = none)", minimum=0.0)
     supersample: int = setting(3, "antialiasing: samples per pixel along each axis",
-                               minimum=1, maximum=6)
+                               minimum=2, maximum=6)
     facets: int = setting(64, "facets around the body's circumference", minimum=12, maximum=256)
     disc_thickness_mm: float = setting(2.0, "thickness of each joint disc", minimum=0.0)
     disc_overhang_mm: float = setting(1.0, "how far the discs stand out of the body", minimum=0.0)

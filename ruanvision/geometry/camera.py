@@ -181,13 +181,13 @@ def triangulate(cameras: Sequence[Camera], points_px: object) -> tuple[F64, F64]
         seen[c] = ok
         P = cam.extrinsic_matrix
         xy0 = np.where(ok[:, None], xy, 0.0)
-        rows[:, 2 * c] = xy0[:, :1] * P[2] - P[0]
-        rows[:, 2 * c + 1] = xy0[:, 1:] * P[2] - P[1]
+        keep = ok[:, None].astype(np.float64)  # an unseen view contributes no equation
+        rows[:, 2 * c] = (xy0[:, :1] * P[2] - P[0]) * keep
+        rows[:, 2 * c + 1] = (xy0[:, 1:] * P[2] - P[1]) * keep
     counts = seen.sum(axis=0)
     out = np.full((n_pts, 3), np.nan)
     good = counts >= 2
     if good.any():
-        # Rows of unseen views are zero, which leaves the null space untouched.
         _, _, vt = np.linalg.svd(rows[good])
         X = vt[:, -1]
         out[good] = X[:, :3] / X[:, 3:4]

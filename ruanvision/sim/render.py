@@ -26,9 +26,11 @@ from ..rig import Rig
 from ..settings import SimRenderSettings
 from .robot import Shape
 
-_SHIFT = 6  # fillConvexPoly sub-pixel bits: vertices at 1/64 of a supersampled pixel
+_SHIFT = 8  # fillConvexPoly sub-pixel bits: vertices at 1/256 of a supersampled pixel
 _STEP_MM = 2.0  # facet length along the body
 _NEAR_MM = 1.0
+_FRONT_FACETS = 28  # regular facets across the visible half of each ring
+_SIDE_FACET_RAD = math.radians(10.0)  # the facet next to each silhouette point
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,7 @@ class CameraRenderer:
         self.eye = camera.center_mm
         self.background = self._background(w, h)
         self._noise_pool = self._rng.standard_normal((h + 61, w + 67, 3)).astype(np.float32)
-        self.base = self._base_mount()
+        self.base_quads, self.base_colours, self.base_polys = self._base_mount()
 
     # -- fixed parts --------------------------------------------------------
     def _background(self, w: int, h: int) -> np.ndarray:
@@ -138,29 +140,28 @@ class CameraRenderer:
         vignette = 1.0 - 0.12 * r2
         return (bg[None, None, :] * (grad * vignette)[:, :, None]).astype(np.float32)
 
-    def _base_mount(self) -> list[tuple[np.ndarray, tuple[float, float, float], float]]:
-        """Polygons of the fixed base: a wide dark cylinder above the robot (z < 0)."""
+    def _base_mount(self) -> tuple[F64, F64, list[tuple[F64, F64]]]:
+        """The fixed base, a wide dark cylinder above the robot (z < 0), as seen by this camera:
+        side quads (Q, 4, 3) with their colours (Q, 3), and its lower face as a polygon."""
         r = self.scene.radius_mm * 2.0
         n = 48
         ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
         ring = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
         top = np.column_stack([ring, np.full(n, -25.0)])
         bottom = np.column_stack([ring, np.zeros(n)])
-        polys = []
-        for i in range(n):
-            j = (i + 1) % n
-            quad = np.array([top[i], top[j], bottom[j], bottom[i]])
-            normal = np.array([math.cos(ang[i] + np.pi / n), math.sin(ang[i] + np.pi / n), 0.0])
-            polys.append((quad, normal))
-        polys.append((bottom, np.array([0.0, 0.0, 1.0])))  # its lower face
-        out = []
-        for quad, normal in polys:
-            centre = quad.mean(axis=0)
-            if np.dot(normal, centre - self.eye) >= 0:
-                continue
-            shade = self._shade(normal[None], (centre - self.eye)[None])[0]
-            out.append((quad, tuple(np.asarray(self.scene.base_bgr) * shade), 0.0))
-        return out
+        j = (np.arange(n) + 1) % n
+        quads = np.stack([top, top[j], bottom[j], bottom], axis=1)
+        mid = ang + np.pi / n
+        normals = np.column_stack([np.cos(mid), np.sin(mid), np.zeros(n)])
+        view = quads.mean(axis=1) - self.eye
+        front = np.einsum("ij,ij->i", normals, view) < 0
+        base = np.asarray(self.scene.base_bgr, dtype=np.float64)
+        colours = base[None] * self._shade(normals[front], view[front])[:, None]
+        polys: list[tuple[F64, F64]] = []
+        face_n = np.array([0.0, 0.0, 1.0])
+        if np.dot(face_n, -self.eye) < 0:  # the camera is below the base: it sees the lower face
+            polys.append((bottom, base * self._shade(face_n[None], (-self.eye)[None])))
+        return quads[front], colours, polys
 
     def _shade(self, normals: F64, view: F64) -> F64:
         """Per-facet light (N,), from unit normals and eye-to-surface vectors."""
@@ -173,78 +174,101 @@ class CameraRenderer:
         return s.ambient + s.diffuse * lam + s.specular * spec * 255.0 / 200.0
 
     # -- one frame ------------------------------------------------------------
+    def _tube(self, centres: F64, rots: F64) -> tuple[F64, F64, F64]:
+        """The visible facets of the body: quads (Q, 4, 3) world mm, normals (Q, 3), albedo (Q, 3).
+
+        Each ring's vertices start and end exactly at the points where the camera's
+        rays graze the tube, so the silhouette has no facet error; facets 10 degrees
+        wide flank them (narrower ones would project to slivers thinner than a pixel),
+        and the rest of the visible half-ring is cut into regular facets.
+        """
+        scene = self.scene
+        radius = scene.piece_radius  # (P,)
+        ends = np.stack([np.arange(len(radius)), np.arange(1, len(radius) + 1)], axis=1)  # (P, 2)
+        c = centres[ends]  # (P, 2, 3)
+        u = rots[ends][..., 0]
+        v = rots[ends][..., 1]
+        rel = c - self.eye
+        a_ = np.einsum("pki,pki->pk", rel, u)
+        b_ = np.einsum("pki,pki->pk", rel, v)
+        dist = np.hypot(a_, b_)
+        # The normal n(a) faces the eye where rel.n(a) + r < 0: an arc centred away from it.
+        gamma = np.arccos(np.clip(-radius[:, None] / np.maximum(dist, 1e-9), -1.0, 1.0))
+        start = np.arctan2(b_, a_) + gamma
+        span = 2 * np.pi - 2 * gamma  # < pi: the visible part of each ring
+        m = _FRONT_FACETS
+        side = np.minimum(_SIDE_FACET_RAD, span / 4)
+        frac = np.arange(m + 1) / m
+        offsets = np.concatenate([
+            np.zeros((*span.shape, 1)),
+            side[..., None] + (span - 2 * side)[..., None] * frac,
+            span[..., None]], axis=-1)  # (P, 2, m + 3)
+        ang = start[..., None] + offsets
+        cos, sin = np.cos(ang)[..., None], np.sin(ang)[..., None]
+        verts = c[:, :, None, :] + radius[:, None, None, None] * (cos * u[:, :, None, :]
+                                                                   + sin * v[:, :, None, :])
+        a0, a1 = verts[:, 0], verts[:, 1]  # (P, m + 3, 3)
+        quads = np.stack([a0[:, :-1], a0[:, 1:], a1[:, 1:], a1[:, :-1]], axis=2)  # (P, m+2, 4, 3)
+        mid = 0.5 * (ang[..., :-1] + ang[..., 1:]).mean(axis=1)  # (P, m + 2)
+        um, vm = u.mean(axis=1), v.mean(axis=1)
+        normals = np.cos(mid)[..., None] * um[:, None, :] + np.sin(mid)[..., None] * vm[:, None, :]
+        normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+        albedo = np.broadcast_to(scene.piece_bgr[:, None, :], normals.shape)
+        return quads.reshape(-1, 4, 3), normals.reshape(-1, 3), albedo.reshape(-1, 3)
+
+    def _faces(self, centres: F64, rots: F64) -> tuple[F64, F64, F64, list[tuple[F64, F64]]]:
+        """Disc faces where the radius steps (annulus quads) and the tip's end cap (polygon)."""
+        scene = self.scene
+        cs = scene.cos_sin
+        n_f = len(cs)
+        j = (np.arange(n_f) + 1) % n_f
+        radius = scene.piece_radius
+        quads, normals, albedo = [], [], []
+        caps: list[tuple[F64, F64]] = []
+        for k in range(1, len(scene.knots_mm)):
+            r_prev = radius[k - 1]
+            r_next = radius[k] if k < len(radius) else 0.0
+            if abs(r_next - r_prev) < 1e-9:
+                continue
+            facing = rots[k, :, 2] if r_next < r_prev else -rots[k, :, 2]
+            if np.dot(facing, centres[k] - self.eye) >= 0:
+                continue  # seen from behind
+            dirs = cs[:, :1] * rots[k, :, 0] + cs[:, 1:] * rots[k, :, 1]
+            colour = scene.piece_bgr[k - 1] if r_next < r_prev else scene.piece_bgr[k]
+            r_in, r_out = sorted((r_prev, r_next))
+            outer = centres[k] + dirs * (r_out * scene.facet_scale)
+            if r_in == 0.0:
+                caps.append((outer, colour * self._shade(facing[None], (centres[k] - self.eye)[None])))
+                continue
+            inner = centres[k] + dirs * (r_in * scene.facet_scale)
+            quads.append(np.stack([outer, outer[j], inner[j], inner], axis=1))
+            normals.append(np.repeat(facing[None], n_f, axis=0))
+            albedo.append(np.repeat(colour[None], n_f, axis=0))
+        if not quads:
+            return np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros((0, 3)), caps
+        return np.concatenate(quads), np.concatenate(normals), np.concatenate(albedo), caps
+
     def render(self, shape: Shape, *, exposure: float | None = None,
                noise_std: float | None = None) -> np.ndarray:
         """(H, W, 3) BGR uint8 image of ``shape``."""
         s = self.scene.settings
-        scene = self.scene
         cam = self.camera
         w, h = cam.size_px
         ss = s.supersample
-        centres, rots = shape.at_material(scene.knots_mm)
-        n_f = len(scene.cos_sin)
-        # Ring vertices: (K, F, 3), each ring at the radius of the piece it bounds.
-        dirs = (rots[:, :, 0][:, None, :] * scene.cos_sin[None, :, 0:1]
-                + rots[:, :, 1][:, None, :] * scene.cos_sin[None, :, 1:2])
-        polys: list[tuple[np.ndarray, np.ndarray, float]] = []
-        # Tube facets piece by piece (discs are wider pieces of the same tube).
-        r_lo = np.concatenate([scene.piece_radius, scene.piece_radius[-1:]])
-        verts_a = centres[:-1, None, :] + dirs[:-1] * (scene.piece_radius[:, None, None]
-                                                       * scene.facet_scale)
-        verts_b = centres[1:, None, :] + dirs[1:] * (scene.piece_radius[:, None, None]
-                                                     * scene.facet_scale)
-        j = (np.arange(n_f) + 1) % n_f
-        quads = np.stack([verts_a, verts_a[:, j], verts_b[:, j], verts_b], axis=2)  # (P, F, 4, 3)
-        mid_dir = dirs[:-1] + dirs[:-1][:, j] + dirs[1:] + dirs[1:][:, j]
-        normals = mid_dir / np.linalg.norm(mid_dir, axis=2, keepdims=True)
-        colours = np.broadcast_to(scene.piece_bgr[:, None, :], normals.shape)
-        quads = quads.reshape(-1, 4, 3)
-        normals = normals.reshape(-1, 3)
-        colours = colours.reshape(-1, 3)
-        # Annular faces where the radius steps (disc faces) and the tip's end cap.
-        caps_q, caps_n, caps_c = [], [], []
-        for k in range(1, len(scene.knots_mm)):
-            r_prev = r_lo[k - 1]
-            r_next = scene.piece_radius[k] if k < len(scene.piece_radius) else 0.0
-            if abs(r_next - r_prev) < 1e-9:
-                continue
-            r_in, r_out = sorted((r_prev, r_next))
-            facing = rots[k, :, 2] if r_next < r_prev else -rots[k, :, 2]
-            inner = centres[k] + dirs[k] * (r_in * scene.facet_scale)
-            outer = centres[k] + dirs[k] * (r_out * scene.facet_scale)
-            colour = scene.piece_bgr[k - 1] if r_next < r_prev else scene.piece_bgr[k]
-            if r_in == 0.0:
-                caps_q.append(outer[None, :, :])
-                caps_n.append(facing[None])
-                caps_c.append(np.asarray(colour)[None])
-                continue
-            ann = np.stack([outer, outer[j], inner[j], inner], axis=1)
-            caps_q.append(ann)
-            caps_n.append(np.repeat(facing[None], n_f, axis=0))
-            caps_c.append(np.repeat(np.asarray(colour)[None], n_f, axis=0))
-        # Back-face culling and shading of the tube's facets.
-        cen = quads.mean(axis=1)
-        view = cen - self.eye
-        front = np.einsum("ij,ij->i", normals, view) < 0
-        quads, normals, colours, view = quads[front], normals[front], colours[front], view[front]
-        shade = self._shade(normals, view)
-        col = colours * shade[:, None]
-        for q, nrm, c in zip(caps_q, caps_n, caps_c, strict=True):
-            vv = q.mean(axis=1) - self.eye
-            f = np.einsum("ij,ij->i", nrm, vv) < 0
-            if f.any():
-                sh = self._shade(nrm[f], vv[f])
-                for poly, cc in zip(q[f], c[f] * sh[:, None], strict=True):
-                    polys.append((poly, cc, 0.0))
-        # Project everything in one call, then paint far to near.
-        all_polys = [p for p, _, _ in self.base] + [p for p, _, _ in polys]
-        all_cols = [c for _, c, _ in self.base] + [c for _, c, _ in polys]
-        sizes = [len(p) for p in all_polys]
-        pts3 = np.vstack([quads.reshape(-1, 3)] + ([np.vstack(all_polys)] if all_polys else []))
+        centres, rots = shape.at_material(self.scene.knots_mm)
+        tq, tn, ta = self._tube(centres, rots)
+        fq, fn, fa, caps = self._faces(centres, rots)
+        quads = np.concatenate([tq, fq, self.base_quads])
+        normals = np.concatenate([tn, fn])
+        shade = self._shade(normals, quads[: len(normals)].mean(axis=1) - self.eye)
+        colours = np.concatenate([np.concatenate([ta, fa]) * shade[:, None], self.base_colours])
+        polys = [*caps, *self.base_polys]
+        n_q = len(quads)
+        pts3 = np.concatenate([quads.reshape(-1, 3), *[p for p, _ in polys]])
         depth = cam.to_camera(pts3)[:, 2]
         px = cam.project(pts3)
-        img = self.background.copy()
         ok = np.isfinite(px).all(axis=1) & (depth > _NEAR_MM)
+        img = self.background.copy()
         if not ok.any():
             return self._finish(img, None, exposure, noise_std)
         lo = np.floor(px[ok].min(axis=0)) - 4
@@ -253,29 +277,32 @@ class CameraRenderer:
         x1, y1 = int(min(w, hi[0])), int(min(h, hi[1]))
         if x1 <= x0 or y1 <= y0:
             return self._finish(img, None, exposure, noise_std)
-        roi_bg = img[y0:y1, x0:x1]
-        canvas = cv2.resize(roi_bg, ((x1 - x0) * ss, (y1 - y0) * ss), interpolation=cv2.INTER_NEAREST)
-        # Pixel (u, v) covers [u - 0.5, u + 0.5]; supersampled pixel centres sit at
-        # (i + 0.5) / ss - 0.5 in image pixels.
-        scale = ss * (1 << _SHIFT)
-        fix = np.round(((px - [x0, y0]) + 0.5) * scale - 0.5 * (1 << _SHIFT)).astype(np.int64)
-        n_q = len(quads)
-        q_fix = fix[: 4 * n_q].reshape(n_q, 4, 2)
+        # Pixel (u, v) covers [u - 0.5, u + 0.5]; supersampled pixel i's centre sits at
+        # x0 - 0.5 + (i + 0.5) / ss in image pixels.
+        sub = (px - [x0, y0] + 0.5) * ss - 0.5
+        canvas = np.empty(((y1 - y0) * ss, (x1 - x0) * ss, 4), np.uint8)
+        canvas[:, :, :3] = cv2.resize(np.round(img[y0:y1, x0:x1]).astype(np.uint8),
+                                      ((x1 - x0) * ss, (y1 - y0) * ss),
+                                      interpolation=cv2.INTER_NEAREST)
+        canvas[:, :, 3] = 0  # painted or not, for closing pinholes
         q_ok = ok[: 4 * n_q].reshape(n_q, 4).all(axis=1)
-        items: list[tuple[float, np.ndarray, tuple[float, ...]]] = []
         q_depth = depth[: 4 * n_q].reshape(n_q, 4).mean(axis=1)
-        for i in np.flatnonzero(q_ok):
-            items.append((q_depth[i], q_fix[i], tuple(col[i])))
+        idx = np.flatnonzero(q_ok)
+        q_fix = _to_fixed(_erode_for_opencv(sub[: 4 * n_q].reshape(n_q, 4, 2)[idx]))
+        items = [(q_depth[i], q_fix[k], (*colours[i], 255.0)) for k, i in enumerate(idx)]
         off = 4 * n_q
-        for size, colour in zip(sizes, all_cols, strict=True):
-            sl = slice(off, off + size)
+        for poly, colour in polys:
+            sl = slice(off, off + len(poly))
             if ok[sl].all():
-                items.append((float(depth[sl].mean()), fix[sl], tuple(colour)))
-            off += size
+                fixed = _to_fixed(_erode_for_opencv(sub[sl][None]))[0]
+                items.append((float(depth[sl].mean()), fixed, (*colour, 255.0)))
+            off += len(poly)
         items.sort(key=lambda it: -it[0])
         for _, poly, colour in items:
-            cv2.fillConvexPoly(canvas, poly.astype(np.int32), colour, cv2.LINE_8, _SHIFT)
-        img[y0:y1, x0:x1] = cv2.resize(canvas, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+            cv2.fillConvexPoly(canvas, poly, colour, cv2.LINE_8, _SHIFT)
+        _close_pinholes(canvas)
+        img[y0:y1, x0:x1] = cv2.resize(canvas[:, :, :3], (x1 - x0, y1 - y0),
+                                       interpolation=cv2.INTER_AREA)
         return self._finish(img, (x0, y0, x1, y1), exposure, noise_std)
 
     def _finish(self, img: np.ndarray, roi: tuple[int, int, int, int] | None,
@@ -297,6 +324,67 @@ class CameraRenderer:
             img = cv2.scaleAdd(noise, float(std) / gain, img)
         # convertScaleAbs saturates at 255 but mirrors negatives: clamp those first.
         return cv2.convertScaleAbs(cv2.max(img, 0.0), alpha=float(gain))
+
+
+def _erode_for_opencv(polys: F64) -> F64:
+    """Shrink convex polygons (N, V, 2), in pixels, by what OpenCV's filling adds.
+
+    ``cv2.fillConvexPoly`` also draws the outline, rounding it to whole pixels:
+    a polygon comes out half a pixel too big along each edge's minor axis. Moving
+    every edge inward by that much makes the fill the set of pixel centres
+    inside the true polygon (measured on random quads: 0.03 px of residual
+    outward bias instead of 0.5), so that silhouettes and band edges land where
+    the geometry puts them. Polygons too thin to survive are left as they are.
+    """
+    v = polys.shape[1]
+    nxt_i = (np.arange(v) + 1) % v
+    prv_i = (np.arange(v) - 1) % v
+    nxt = polys[:, nxt_i]
+    e = nxt - polys
+    area = np.sum(polys[..., 0] * nxt[..., 1] - nxt[..., 0] * polys[..., 1], axis=1)
+    n = np.stack([-e[..., 1], e[..., 0]], axis=-1) * np.sign(area)[:, None, None]
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = n / np.where(length > 1e-12, length, 1.0)
+    c = np.sum(n * polys, axis=-1) + 0.5 * np.maximum(np.abs(n[..., 0]), np.abs(n[..., 1]))
+    n0, c0 = n[:, prv_i], c[:, prv_i]
+    det = n0[..., 0] * n[..., 1] - n0[..., 1] * n[..., 0]
+    safe = np.abs(det) > 1e-9
+    det = np.where(safe, det, 1.0)
+    out = np.stack([(c0 * n[..., 1] - c * n0[..., 1]) / det,
+                    (n0[..., 0] * c - n[..., 0] * c0) / det], axis=-1)
+    # Degenerate corners (collinear or zero-length edges) keep their vertex.
+    out = np.where(safe[..., None], out, polys)
+    o_nxt = out[:, nxt_i]
+    shrunk = np.sum(out[..., 0] * o_nxt[..., 1] - o_nxt[..., 0] * out[..., 1], axis=1)
+    keep = (np.sign(shrunk) != np.sign(area)) | (np.abs(shrunk) > np.abs(area))
+    out[keep] = polys[keep]
+    return out
+
+
+def _to_fixed(polys: F64) -> np.ndarray:
+    return np.round(polys * (1 << _SHIFT)).astype(np.int32)
+
+
+def _close_pinholes(canvas: np.ndarray) -> None:
+    """Fill the odd unpainted pixel left between two adjacent facets (both shrunk).
+
+    Channel 3 marks painted pixels; a pixel unpainted but closed in by painted
+    ones takes the mean colour of its painted neighbours.
+    """
+    painted = (canvas[:, :, 3] > 0).astype(np.uint8)
+    closed = cv2.morphologyEx(painted, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    holes = (closed > 0) & (painted == 0)
+    if holes.any():
+        ys, xs = np.nonzero(holes)
+        h, w = painted.shape
+        total = np.zeros((len(ys), 3))
+        count = np.zeros(len(ys))
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+            yy, xx = np.clip(ys + dy, 0, h - 1), np.clip(xs + dx, 0, w - 1)
+            ok = painted[yy, xx] > 0
+            total[ok] += canvas[yy[ok], xx[ok], :3]
+            count += ok
+        canvas[ys, xs, :3] = np.round(total / np.maximum(count, 1)[:, None]).astype(np.uint8)
 
 
 class SimCameras:
