@@ -131,7 +131,7 @@ def test_unmeasured_marker_leaves_that_segment_and_the_next_unfitted():
 def test_two_markers_on_a_segment_are_both_used():
     robot = PccRobot((80.0,), (1, 1), (40.0, 75.0))
     pos, axes = robot.markers(np.array([[0.006, 0.9, 76.0]]))
-    fit = fit_arcs(robot, pos + [[0.2, 0, 0], [-0.2, 0, 0]], axes)
+    fit = fit_arcs(robot, pos + np.array([[0.2, 0, 0], [-0.2, 0, 0]]), axes)
     assert fit.segments[0].residual_mm == pytest.approx(0.2, abs=0.05)
 
 

@@ -62,10 +62,10 @@ def test_rest_rings_are_centred_and_as_wide_as_the_band(sim_rig):
         for i, marker in enumerate(sim_rig.markers):
             mask = ring_mask(images[name], marker.color_rgb)
             u, v = cam.project(shape.marker_positions_mm[i])[0]
-            ys, xs = np.nonzero(mask)
+            xs = np.nonzero(mask)[1]
             assert np.mean(xs) == pytest.approx(u, abs=0.5)
             # Seen from the side, the band's image height is its width in mm.
-            col = mask[:, int(round(u))]
+            col = mask[:, round(u)]
             rows = np.nonzero(col)[0]
             f = cam.K[1, 1] / cam.to_camera(shape.marker_positions_mm[i])[0, 2]
             assert len(rows) == pytest.approx(marker.width_mm * f, abs=2.5)
@@ -93,7 +93,7 @@ def test_body_silhouette_is_where_rays_graze_the_body(sim_rig):
         a, b = 15.0**2 / d, 15.0 * np.sqrt(1 - (15.0 / d) ** 2)
         for z in np.linspace(5.0, 68.0, 8):  # along segment 1, away from rings and discs
             left, right = cam.project([[-b, a, z], [b, a, z]])[:, 0]
-            row_index = int(round(cam.project([[0, 0, z]])[0, 1]))
+            row_index = round(cam.project([[0, 0, z]])[0, 1])
             bg = renderer.background[row_index, :, 1].astype(float)
             cov = np.clip((image[row_index, :, 1] - bg) / (body_g - bg), 0.0, 1.0)
             lo, hi = int(np.floor(left)), int(np.ceil(right))

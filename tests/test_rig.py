@@ -57,7 +57,9 @@ CASES = [
      "expected a number"),
     ("three spring angles", "spring_angles_deg = [0.0, 120.0, 240.0]", "spring_angles_deg = [0.0, 120.0]",
      "robot.spring_angles_deg", "expected 3 numbers"),
-    ("K shape", "K = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]]\ndist = [0.0, 0.0, 0.0, 0.0, 0.0]\nrvec = [-1.2091996",
+    ("K shape",
+     "K = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]]\n"
+     "dist = [0.0, 0.0, 0.0, 0.0, 0.0]\nrvec = [-1.2091996",
      "K = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0]]\ndist = [0.0, 0.0, 0.0, 0.0, 0.0]\nrvec = [-1.2091996",
      "cameras.side.K", "expected 3x3 numbers"),
     ("dist length", "dist = [0.0, 0.0, 0.0, 0.0, 0.0]", "dist = [0.0, 0.0, 0.0]", "cameras.front.dist",
@@ -101,7 +103,7 @@ def test_one_camera_is_not_enough():
 
 
 def test_not_toml_and_missing_file(tmp_path):
-    with pytest.raises(RigFileError, match="rig.toml: not valid TOML"):
+    with pytest.raises(RigFileError, match=r"rig\.toml: not valid TOML"):
         parse_rig("name = ", "rig.toml")
     with pytest.raises(RigFileError, match="no such rig file"):
         load_rig(tmp_path / "nope.toml")
@@ -117,5 +119,5 @@ def test_integers_accepted_where_numbers_expected():
 
 
 def test_booleans_are_not_numbers():
-    with pytest.raises(RigFileError, match="robot.diameter_mm: expected a number"):
+    with pytest.raises(RigFileError, match=r"robot\.diameter_mm: expected a number"):
         parse_rig(_mutate(BASE, "diameter_mm = 30.0", "diameter_mm = true"), "rig.toml")
