@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RigFileError
-from .settings import SimSettings
+from .settings import CampaignSettings, SimSettings
 from .tables import TableReader, load_section
 
 DEFAULT_RIG_NAME = "ruan-sim.toml"
@@ -90,6 +90,7 @@ class Rig:
     cameras: tuple[CameraSpec, ...]
     driver: DriverSpec
     sim: SimSettings = field(default_factory=SimSettings)
+    campaign: CampaignSettings = field(default_factory=CampaignSettings)
     source: str = "<memory>"  # the file it was read from, for messages
     text: str = ""  # the file's text, copied into campaign journals
 
@@ -147,9 +148,12 @@ def rig_from_dict(data: dict[str, Any], where: str = "<rig>", text: str = "") ->
     driver = _driver(top.sub("driver"))  # type: ignore[arg-type]
     sim = load_section(SimSettings, top.sub("sim", required=False))
     _check_sim(top, sim, robot)
+    campaign = load_section(CampaignSettings, top.sub("campaign", required=False))
+    if campaign.order not in ("listed", "shuffled"):
+        top.fail("campaign.order", f"expected 'listed' or 'shuffled', got {campaign.order!r}")
     top.finish()
     return Rig(name=name, robot=robot, markers=markers, cameras=cameras, driver=driver,
-               sim=sim, source=where, text=text)
+               sim=sim, campaign=campaign, source=where, text=text)
 
 
 def _robot(r: TableReader) -> RobotSpec:

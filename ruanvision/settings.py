@@ -67,3 +67,39 @@ class SimSettings:
     hysteresis_bend_deg: float = setting(
         0.3, "play of each segment's bend: the pose lags reversals by this much", minimum=0.0)
     render: SimRenderSettings = SimRenderSettings()
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    """``[campaign]``: the timing of each step of a sweep, in robot seconds, and its checks.
+
+    A step switches its springs on, waits ``heat_min_s``, then grabs a frame every
+    ``settle_interval_s`` until the markers moved less than ``settle_threshold_mm``
+    over ``settle_frames`` frames (or ``settle_max_s`` after switching on), captures
+    ``frames`` frames, switches the springs off and lets them cool for ``cool_s``.
+    """
+
+    heat_min_s: float = setting(3.0, "heating before the first settle check", minimum=0.0)
+    settle_interval_s: float = setting(0.5, "time between settle checks", positive=True)
+    settle_frames: int = setting(3, "frames that must agree for the body to count as settled",
+                                 minimum=2)
+    settle_threshold_mm: float = setting(
+        0.3, "largest marker movement across those frames for 'settled'", positive=True)
+    settle_max_s: float = setting(
+        10.0, "longest heating before capturing anyway (kept under the driver's on-time limit)",
+        positive=True)
+    frames: int = setting(3, "frames captured per step", minimum=1)
+    frame_interval_s: float = setting(0.1, "time between captured frames", minimum=0.0)
+    cool_s: float = setting(15.0, "cooling after the springs are switched off", minimum=0.0)
+    repeats: int = setting(1, "times the whole list of configurations is measured", minimum=1)
+    retries: int = setting(2, "extra attempts for a step whose rings were not all found", minimum=0)
+    max_reprojection_px: float = setting(
+        2.0, "a frame whose marker reprojection RMS exceeds this is not good", positive=True)
+    return_to_rest: bool = setting(
+        True, "cool to rest between configurations (false: only what the driver's cool-down needs)")
+    order: str = setting("listed", "'listed' (as given) or 'shuffled' (seeded, to expose drift)")
+    seed: int = setting(0, "seed of the shuffled order", minimum=0)
+    sim_speed: float = setting(
+        50.0, "how much faster than real time the simulated rig runs (default of --speed)",
+        positive=True)
+    jpeg_quality: int = setting(92, "JPEG quality of the frames kept", minimum=50, maximum=100)

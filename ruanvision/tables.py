@@ -10,6 +10,7 @@ declared as dataclasses whose fields carry their defaults and documentation.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -247,6 +248,17 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _toml(value: Any) -> str:
+    """A default as it would be written in the rig file."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
 def describe_section(cls: type, prefix: str) -> list[str]:
     """Lines documenting every key of a declared table, for help and docs."""
     lines = []
@@ -255,6 +267,6 @@ def describe_section(cls: type, prefix: str) -> list[str]:
         if dataclasses.is_dataclass(hint):
             lines += describe_section(hint, f"{prefix}.{f.name}")  # type: ignore[arg-type]
             continue
-        default = "(computed)" if f.default is None else repr(_plain(f.default))
+        default = "(built in)" if f.default is None else _toml(f.default)
         lines.append(f"{prefix}.{f.name} = {default}  # {f.metadata.get('doc', '')}")
     return lines

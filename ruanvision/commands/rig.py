@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ..rig import resolve_rig, resolve_rig_path
-from ..settings import SimSettings
+from ..settings import CampaignSettings, SimSettings
 from ..tables import describe_section
 from . import add_rig_argument
 
@@ -48,6 +48,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_keys(args: argparse.Namespace) -> int:
-    for line in describe_section(SimSettings, "sim"):
-        print(line)
+    for cls, table in ((SimSettings, "sim"), (CampaignSettings, "campaign")):
+        for line in describe_section(cls, table):
+            print(line)
     return 0

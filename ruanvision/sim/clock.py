@@ -9,8 +9,10 @@ the host and the cable, not the springs.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from typing import Protocol
 
 
@@ -22,6 +24,10 @@ class Clock(Protocol):
     def now(self) -> float: ...
 
     def sleep(self, seconds: float) -> None: ...
+
+    def paused(self) -> contextlib.AbstractContextManager[None]:
+        """Hold robot time still while the simulation itself computes (a no-op for real time)."""
+        ...
 
 
 class WallClock:
@@ -36,9 +42,19 @@ class WallClock:
         if seconds > 0:
             time.sleep(seconds)
 
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        yield
+
 
 class SimClock:
-    """Robot time that runs ``speed`` times faster than the wall clock, from 0 at creation."""
+    """Robot time that runs ``speed`` times faster than the wall clock, from 0 at creation.
+
+    While :meth:`paused` (rendering the simulated cameras, tracking their frames)
+    robot time stands still: a real camera's exposure is instantaneous for the
+    robot, and at high speeds the simulation's own computing would otherwise
+    look like seconds of heating.
+    """
 
     def __init__(self, speed: float = 1.0) -> None:
         if not speed > 0:
@@ -46,11 +62,29 @@ class SimClock:
         self.speed = float(speed)
         self._t0 = time.monotonic()
         self._lock = threading.Lock()
+        self._paused_at: float | None = None
+        self._depth = 0
 
     def now(self) -> float:
         with self._lock:
-            return (time.monotonic() - self._t0) * self.speed
+            wall = self._paused_at if self._paused_at is not None else time.monotonic()
+            return (wall - self._t0) * self.speed
 
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds / self.speed)
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        with self._lock:
+            self._depth += 1
+            if self._depth == 1:
+                self._paused_at = time.monotonic()
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._depth -= 1
+                if self._depth == 0 and self._paused_at is not None:
+                    self._t0 += time.monotonic() - self._paused_at
+                    self._paused_at = None

@@ -1,0 +1,1 @@
+"""Campaigns: plans (data), the runner that executes them, the journal that keeps them."""

@@ -1,0 +1,153 @@
+"""Campaign plans: the steps of a sweep, as data, with their timing.
+
+A plan is a tuple of :class:`Step` records; one runner
+(:mod:`ruanvision.campaign.runner`) executes it. Because a plan is data, a dry
+run, its duration and the safety checks against the driver's limits need no
+hardware.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ..configs import Configuration, all_configurations
+from ..errors import CampaignError
+from ..settings import CampaignSettings
+
+
+@dataclass(frozen=True)
+class Step:
+    """One measurement of one configuration: heat, settle, capture, release, cool."""
+
+    index: int  # 0-based position in the plan
+    config: Configuration
+    repeat: int  # 1-based
+    heat_min_s: float
+    settle_max_s: float
+    cool_s: float  # cooling after this step's springs are released
+
+    @property
+    def heats(self) -> bool:
+        return not self.config.is_rest
+
+    def to_dict(self) -> dict[str, object]:
+        return {"index": self.index, "config": self.config.code, "repeat": self.repeat,
+                "heat_min_s": self.heat_min_s, "settle_max_s": self.settle_max_s,
+                "cool_s": self.cool_s}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object], n_segments: int) -> Step:
+        return cls(int(d["index"]), Configuration.parse(str(d["config"]), n_segments),  # type: ignore[call-overload]
+                   int(d["repeat"]), float(d["heat_min_s"]), float(d["settle_max_s"]),  # type: ignore[arg-type]
+                   float(d["cool_s"]))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Plan:
+    steps: tuple[Step, ...]
+    settings: CampaignSettings
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def step_duration_s(self, step: Step, *, worst: bool = False) -> float:
+        """Robot time a step takes: nominal (settled at the first chance) or worst case."""
+        s = self.settings
+        capture = (s.frames - 1) * s.frame_interval_s
+        if worst:
+            heat = step.settle_max_s if step.heats else s.settle_max_s
+        else:
+            heat = (step.heat_min_s if step.heats else 0.0) + (s.settle_frames - 1) * s.settle_interval_s
+        return heat + capture + step.cool_s
+
+    def duration_s(self, *, worst: bool = False, start: int = 0) -> float:
+        """Total robot time from step ``start`` on (retries not counted)."""
+        return sum(self.step_duration_s(st, worst=worst) for st in self.steps[start:])
+
+    def max_on_time_s(self) -> float:
+        """Longest a spring can stay on in this plan (heating, worst case, plus capture)."""
+        s = self.settings
+        capture = (s.frames - 1) * s.frame_interval_s
+        return max((st.settle_max_s + capture for st in self.steps if st.heats), default=0.0)
+
+    def check_limits(self, max_on_s: float | None, min_cool_s: float | None) -> None:
+        """Refuse a plan that would make the driver cut a spring or refuse to heat it."""
+        if max_on_s is not None and self.max_on_time_s() > max_on_s:
+            raise CampaignError(
+                f"the plan keeps springs on up to {self.max_on_time_s():.1f} s but the driver cuts "
+                f"them at {max_on_s:.1f} s: lower campaign.settle_max_s or the frame count")
+        if min_cool_s is not None:
+            for a, b in zip(self.steps, self.steps[1:], strict=False):
+                shared = set(a.config.springs) & set(b.config.springs)
+                if shared and a.cool_s < min_cool_s:
+                    raise CampaignError(
+                        f"step {b.index} reheats spring {sorted(shared)[0]} after {a.cool_s:.1f} s but "
+                        f"the driver holds a {min_cool_s:.1f} s cool-down: raise campaign.cool_s")
+
+    def to_dict(self) -> list[dict[str, object]]:
+        return [st.to_dict() for st in self.steps]
+
+    def describe(self, *, start: int = 0) -> str:
+        """The dry run: every step and the plan's duration."""
+        lines = [f"{'step':>5}  {'config':10s} {'repeat':>6}  {'heat s':>6} {'cool s':>6}"]
+        for st in self.steps[start:]:
+            heat = f"{st.heat_min_s:g}+" if st.heats else "-"
+            lines.append(f"{st.index:5d}  {st.config.code:10s} {st.repeat:6d}  {heat:>6} "
+                         f"{st.cool_s:6g}")
+        nominal, worst = self.duration_s(start=start), self.duration_s(worst=True, start=start)
+        lines.append(f"{len(self.steps) - start} step(s); robot time {format_duration(nominal)} "
+                     f"(at most {format_duration(worst)} without retries); springs on at most "
+                     f"{self.max_on_time_s():.1f} s at a time")
+        return "\n".join(lines)
+
+
+def format_duration(seconds: float) -> str:
+    seconds = round(seconds)
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def build_plan(n_segments: int, settings: CampaignSettings,
+               configs: Sequence[Configuration] | None = None, *, repeats: int | None = None,
+               order: str | None = None, seed: int | None = None,
+               return_to_rest: bool | None = None) -> Plan:
+    """The sweep: ``configs`` (all 7**n by default) ``repeats`` times, listed or shuffled.
+
+    Arguments left ``None`` come from ``settings`` (the rig's ``[campaign]`` table).
+    """
+    configs = list(configs) if configs is not None else list(all_configurations(n_segments))
+    if not configs:
+        raise CampaignError("the plan has no configuration to measure")
+    for c in configs:
+        if c.n_segments != n_segments:
+            raise CampaignError(f"configuration {c.code!r} is not for a {n_segments}-segment robot")
+    repeats = settings.repeats if repeats is None else repeats
+    order = settings.order if order is None else order
+    seed = settings.seed if seed is None else seed
+    to_rest = settings.return_to_rest if return_to_rest is None else return_to_rest
+    if repeats < 1:
+        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
+    if order not in ("listed", "shuffled"):
+        raise CampaignError(f"order must be 'listed' or 'shuffled', got {order!r}")
+    sequence: list[tuple[Configuration, int]] = []
+    rng = random.Random(seed)
+    for r in range(1, repeats + 1):
+        batch = list(configs)
+        if order == "shuffled":
+            rng.shuffle(batch)
+        sequence += [(c, r) for c in batch]
+    steps = []
+    for i, (config, r) in enumerate(sequence):
+        nxt = sequence[i + 1][0] if i + 1 < len(sequence) else None
+        if config.is_rest:
+            cool = 0.0  # nothing was heated
+        elif to_rest or nxt is None:
+            cool = settings.cool_s
+        else:
+            # Straight on to the next configuration: cool only if it reuses a spring.
+            cool = settings.cool_s if set(config.springs) & set(nxt.springs) else 0.0
+        steps.append(Step(i, config, r, settings.heat_min_s, settings.settle_max_s, cool))
+    return Plan(tuple(steps), settings)

@@ -1,0 +1,190 @@
+"""Starting and resuming campaigns: the campaign folder, its journal and its recording.
+
+A campaign folder holds ``journal.jsonl`` (the record of truth), ``frames/``
+(the JPEGs of every committed step), ``campaign.rrd`` (the Rerun recording,
+rebuilt from the journal and frames whenever a campaign resumes, so it always
+matches them) and ``measurements.csv`` (a row per step, frame and marker).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import re
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from ..configs import Configuration
+from ..errors import CampaignError
+from ..hardware.cameras import CameraSource
+from ..rig import Rig, parse_rig
+from ..settings import CampaignSettings
+from ..sim.clock import Clock
+from ..tables import TableReader, load_section, section_to_dict
+from ..viz import RecordingWriter
+from .journal import JOURNAL_NAME, Journal, JournalContents
+from .plan import Plan, Step
+from .runner import (
+    MEASUREMENTS_NAME,
+    RECORDING_NAME,
+    Progress,
+    Runner,
+    RunResult,
+    SpringDriver,
+    Tracker,
+    append_measurements,
+    load_jpegs,
+    log_step,
+)
+
+
+@dataclass
+class Hardware:
+    """What a campaign runs on: the real rig, the simulated one, or a replay."""
+
+    driver: SpringDriver
+    cameras: CameraSource
+    tracker: Tracker
+    clock: Clock
+    description: dict[str, Any]  # how it was opened, for the journal
+    close: Callable[[], None]
+
+
+@dataclass
+class Campaign:
+    folder: Path
+    rig: Rig
+    plan: Plan
+    header: dict[str, Any]
+    done: set[int]
+
+
+def default_folder(rig: Rig, root: Path = Path("recordings")) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return root / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', rig.name)}-{stamp}"
+
+
+def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, Any]) -> Campaign:
+    """A new campaign folder with its journal header; refuses a folder that holds one."""
+    if (folder / JOURNAL_NAME).exists():
+        raise CampaignError(f"{folder}: a campaign is already recorded here; use --resume {folder} "
+                            "to continue it, or choose another --out")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CampaignError(f"{folder}: cannot create the campaign folder: {exc.strerror}") from exc
+    header = {
+        "name": folder.name,
+        "recording_id": str(uuid.uuid4()),
+        "rig_name": rig.name,
+        "rig_file": rig.source,
+        "rig_text": rig.text,
+        "n_segments": rig.robot.n_segments,
+        "markers": list(rig.marker_names),
+        "cameras": list(rig.camera_names),
+        "settings": section_to_dict(plan.settings),
+        "hardware": hardware_description,
+        "plan": plan.to_dict(),
+    }
+    Journal.create(folder / JOURNAL_NAME, header).close()
+    return Campaign(folder, rig, plan, header, set())
+
+
+def load(folder: Path) -> tuple[Campaign, JournalContents]:
+    """A campaign from its folder: rig and plan come from the journal's own copy."""
+    from .journal import read_journal
+
+    contents = read_journal(folder / JOURNAL_NAME)
+    h = contents.header
+    try:
+        rig = parse_rig(h["rig_text"], f"{folder / JOURNAL_NAME} (its copy of {h['rig_file']})")
+        settings = load_section(CampaignSettings,
+                                TableReader(str(folder / JOURNAL_NAME), h["settings"], "settings"))
+        steps = tuple(Step.from_dict(d, rig.robot.n_segments) for d in h["plan"])
+    except KeyError as exc:
+        raise CampaignError(f"{folder / JOURNAL_NAME}: the campaign record lacks {exc}") from None
+    plan = Plan(steps, settings)
+    return Campaign(folder, rig, plan, h, contents.done), contents
+
+
+def rebuild_outputs(campaign: Campaign, contents: JournalContents) -> RecordingWriter:
+    """Rewrite the recording and measurements table from the journal and the kept frames.
+
+    Returns the recording writer, open for the rest of the run.
+    """
+    folder = campaign.folder
+    writer = RecordingWriter(folder / RECORDING_NAME, campaign.rig, campaign.header["recording_id"],
+                             campaign.header["name"])
+    (folder / MEASUREMENTS_NAME).unlink(missing_ok=True)
+    cams = campaign.rig.camera_names
+    from ..campaign.measure import fit_step
+
+    for record in contents.steps:
+        jpegs = load_jpegs(folder, record, cams)
+        _, backbone = fit_step(campaign.rig, record.get("summary", {}))
+        log_step(writer, record, jpegs, backbone)
+    for event in contents.events:
+        writer.log_text(f"{event.get('time', '')} {event.get('kind')}: {event.get('detail', '')}")
+    append_measurements(folder / MEASUREMENTS_NAME, contents.steps)
+    return writer
+
+
+def run(campaign: Campaign, hardware: Hardware, *, progress: Progress | None = None,
+        resumed: JournalContents | None = None,
+        before: Callable[[Runner], None] | None = None) -> RunResult:
+    """Run (or continue) ``campaign`` on ``hardware`` until every step is committed.
+
+    Ctrl-C, SIGTERM and errors leave the springs off, the journal consistent and the
+    recording closed; the interruption is written to the journal.
+    """
+    folder = campaign.folder
+    journal, contents = Journal.open_existing(folder / JOURNAL_NAME)
+    writer = rebuild_outputs(campaign, contents)
+    kind = "resume" if resumed is not None and (contents.steps or contents.events) else "start"
+    journal.event(kind, detail=f"{len(contents.done)} of {len(campaign.plan)} steps done",
+                  hardware=hardware.description)
+    writer.log_text(f"{kind}: {len(contents.done)} of {len(campaign.plan)} steps done")
+    runner = Runner(campaign.plan, campaign.rig, driver=hardware.driver, cameras=hardware.cameras,
+                    tracker=hardware.tracker, clock=hardware.clock, journal=journal, writer=writer,
+                    folder=folder, progress=progress)
+    try:
+        if before is not None:
+            before(runner)
+        result = runner.run(contents.done)
+    except BaseException as exc:
+        reason = ("interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt)
+                  else f"{type(exc).__name__}: {exc}")
+        _quietly(lambda: journal.event("interrupted", detail=reason))
+        _quietly(lambda: writer.log_text(f"interrupted: {reason}", level="ERROR"))
+        raise
+    else:
+        total = len(contents.done) + len(result.measured)
+        detail = (f"{total} of {len(campaign.plan)} steps done, "
+                  f"{len(result.failed)} failed in this run")
+        journal.event("end", detail=detail)
+        writer.log_text(f"end: {detail}")
+        return result
+    finally:
+        _quietly(hardware.close)
+        _quietly(writer.close)
+        journal.close()
+
+
+def _quietly(fn: Callable[[], Any]) -> None:
+    # Cleanup on the way out must not mask the first error.
+    with contextlib.suppress(Exception):
+        fn()
+
+
+def replace_settings(settings: CampaignSettings, **changes: Any) -> CampaignSettings:
+    return dataclasses.replace(settings, **{k: v for k, v in changes.items() if v is not None})
+
+
+def parse_configs(text: str | None, n_segments: int) -> list[Configuration] | None:
+    from ..configs import parse_configurations
+
+    return list(parse_configurations(text, n_segments)) if text else None

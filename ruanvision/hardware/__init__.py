@@ -1,0 +1,1 @@
+"""Hardware behind protocols: camera sources and the SMA spring driver."""

@@ -1,0 +1,109 @@
+"""Test doubles for the campaign runner: a driver that checks safety, a tracker that reads the truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ruanvision.configs import Configuration, check_mask
+from ruanvision.hardware.cameras import Frames
+from ruanvision.sim.cameras import SimCameraSource
+
+
+@dataclass
+class FakeDriver:
+    """Drives the simulated robot directly and logs every command; refuses unsafe masks."""
+
+    robot: object
+    clock: object
+    calls: list[tuple[str, int]] = field(default_factory=list)
+    on_since: float | None = None
+    longest_on_s: float = 0.0
+
+    def set_springs(self, config: Configuration) -> None:
+        check_mask(config.mask, config.n_segments)
+        self.calls.append(("set", config.mask))
+        self.robot.set_springs(config.mask, self.clock.now())
+        self.on_since = self.clock.now() if config.mask else None
+
+    def all_off(self) -> None:
+        self.calls.append(("off", 0))
+        self.robot.set_springs(0, self.clock.now())
+        if self.on_since is not None:
+            self.longest_on_s = max(self.longest_on_s, self.clock.now() - self.on_since)
+        self.on_since = None
+
+    def close(self) -> None:
+        self.all_off()
+
+
+@dataclass(frozen=True)
+class _Marker:
+    d: dict
+
+    def to_dict(self):
+        return self.d
+
+
+@dataclass(frozen=True)
+class _Det:
+    marker: str
+    corners_px: np.ndarray
+
+
+class TruthTracker:
+    """Reports the simulated truth of the frame last grabbed from ``source`` (plus noise)."""
+
+    def __init__(self, source: RecordingSource, rig, noise_mm: float = 0.02, fail_names=()):
+        self.source = source
+        self.rig = rig
+        self.rng = np.random.default_rng(0)
+        self.noise_mm = noise_mm
+        self.fail_names = set(fail_names)
+        self.calls = 0
+        self.raise_at: int | None = None
+        self.exc: BaseException | None = None
+
+    def track(self, images):
+        self.calls += 1
+        if self.raise_at is not None and self.calls == self.raise_at:
+            raise self.exc
+        truth = self.source.last.truth
+        markers = []
+        for m in truth["markers"]:
+            if m["name"] in self.fail_names:
+                markers.append({"name": m["name"], "found": False, "reason": "not seen by camera side"})
+                continue
+            p = np.asarray(m["position_mm"]) + self.rng.normal(0, self.noise_mm, 3)
+            markers.append({**m, "found": True, "position_mm": p.tolist(), "reprojection_px": 0.2})
+        dets = {name: (_Det("seg1", np.array([[0, 0], [10, 0], [10, 5], [0, 5]], float)),)
+                for name in images}
+        return _Result(markers, dets)
+
+
+@dataclass(frozen=True)
+class _Result:
+    markers: list
+    detections: dict
+
+    def to_dict(self):
+        return {"markers": self.markers}
+
+
+class RecordingSource:
+    """A SimCameraSource that remembers its last frames (for the truth tracker)."""
+
+    def __init__(self, rig, robot, clock):
+        self.inner = SimCameraSource(rig, robot, clock)
+        self.names = self.inner.names
+        self.last: Frames | None = None
+        self.grabs = 0
+
+    def grab(self) -> Frames:
+        self.last = self.inner.grab()
+        self.grabs += 1
+        return self.last
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,113 @@
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+from campaign_fakes import FakeDriver, RecordingSource, TruthTracker
+
+from ruanvision.campaign import session
+from ruanvision.campaign.journal import read_journal
+from ruanvision.campaign.plan import build_plan
+from ruanvision.configs import Configuration
+from ruanvision.sim.clock import SimClock
+from ruanvision.sim.robot import SimRobot
+
+CONFIGS = [Configuration.parse(c) for c in ("0/0", "A/0", "0/BC", "CA/AB")]
+
+
+def make_hardware(rig, speed=400.0, **tracker_kw):
+    clock = SimClock(speed)
+    robot = SimRobot(rig)
+    source = RecordingSource(rig, robot, clock)
+    tracker = TruthTracker(source, rig, **tracker_kw)
+    driver = FakeDriver(robot, clock)
+    hw = session.Hardware(driver=driver, cameras=source, tracker=tracker, clock=clock,
+                          description={"driver": "fake", "cameras": "sim"}, close=driver.close)
+    return hw, driver, tracker, source
+
+
+def test_a_small_campaign_measures_every_step_once(tmp_path, sim_rig):
+    plan = build_plan(2, sim_rig.campaign, CONFIGS)
+    hw, driver, _tracker, _ = make_hardware(sim_rig)
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    result = session.run(camp, hw)
+    assert result.measured == [0, 1, 2, 3] and result.failed == []
+    contents = read_journal(tmp_path / "c" / "journal.jsonl")
+    assert [s["config"] for s in contents.steps] == ["0/0", "A/0", "0/BC", "CA/AB"]
+    assert contents.ended
+    step = contents.steps[1]
+    assert step["status"] == "ok" and len(step["frames"]) == 3
+    # the median of the captured frames is near the truth (tracker noise is 0.02 mm)
+    truth = {m["name"]: m["position_mm"] for m in step["truth"]["markers"]}
+    for name, s in step["summary"].items():
+        assert s["n"] == 3
+        assert max(abs(a - b) for a, b in zip(s["position_mm"], truth[name], strict=True)) < 0.3
+    assert step["attempts"][0]["settled"]
+    assert step["arcs"][0]["phi_defined"]
+    # springs: each step switched on once and off at least once; never left on
+    assert driver.calls[-1] == ("off", 0)
+    assert driver.longest_on_s <= plan.max_on_time_s() + 0.5
+    with open(tmp_path / "c" / "measurements.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 * 3 * 2  # steps x frames x markers
+    assert (tmp_path / "c" / "campaign.rrd").stat().st_size > 10_000
+    assert (tmp_path / "c" / "frames" / "step-0003" / "side-2.jpg").exists()
+
+
+def test_a_step_that_never_finds_its_rings_is_retried_then_recorded_as_failed(tmp_path, sim_rig):
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[:2])
+    hw, driver, _tracker, _ = make_hardware(sim_rig, fail_names=("seg2",))
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    result = session.run(camp, hw)
+    assert result.failed == [0, 1]
+    steps = read_journal(tmp_path / "c" / "journal.jsonl").steps
+    assert steps[1]["status"] == "failed"
+    assert len(steps[1]["attempts"]) == sim_rig.campaign.retries + 1
+    assert "seg2 not found (not seen by camera side)" in steps[1]["reason"]
+    sets = [c for c in driver.calls if c[0] == "set" and c[1]]
+    assert len(sets) == sim_rig.campaign.retries + 1  # A/0 heated once per attempt
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt(), RuntimeError("camera exploded")])
+def test_an_interrupted_campaign_keeps_its_steps_and_resumes_without_repeating(tmp_path, sim_rig, exc):
+    plan = build_plan(2, sim_rig.campaign, CONFIGS)
+    hw, driver, tracker, _source = make_hardware(sim_rig)
+    # stop during the third step's frames
+    tracker.raise_at, tracker.exc = 16, exc
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    with pytest.raises(type(exc)):
+        session.run(camp, hw)
+    assert driver.calls[-1] == ("off", 0)  # springs off on the way out
+    contents = read_journal(tmp_path / "c" / "journal.jsonl")
+    done = sorted(contents.done)
+    assert 0 < len(done) < 4
+    assert contents.events[-1]["kind"] == "interrupted"
+    camp2, contents2 = session.load(tmp_path / "c")
+    hw2, driver2, _, _ = make_hardware(camp2.rig)
+    session.run(camp2, hw2, resumed=contents2)
+    final = read_journal(tmp_path / "c" / "journal.jsonl")
+    assert sorted(s["index"] for s in final.steps) == [0, 1, 2, 3]
+    # steps done before the interruption were not measured again
+    assert next(c for c in driver2.calls if c[0] == "set")[1] == CONFIGS[len(done)].mask
+    with open(tmp_path / "c" / "measurements.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 4 * 3 * 2
+
+
+def test_a_partial_last_journal_line_is_cut_on_resume(tmp_path, sim_rig):
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[:2])
+    hw, *_ = make_hardware(sim_rig)
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    session.run(camp, hw)
+    path = tmp_path / "c" / "journal.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    # drop the end and the last step, leave half a step record as a crash would
+    step_lines = [i for i, ln in enumerate(lines) if b'"type":"step"' in ln]
+    path.write_bytes(b"".join(lines[: step_lines[-1]]) + lines[step_lines[-1]][:100])
+    contents = read_journal(path)
+    assert contents.truncated_bytes == 100 and sorted(contents.done) == [0]
+    camp2, contents2 = session.load(tmp_path / "c")
+    hw2, *_ = make_hardware(camp2.rig)
+    session.run(camp2, hw2, resumed=contents2)
+    assert sorted(read_journal(path).done) == [0, 1]
+    json.loads(path.read_bytes().splitlines()[-1])  # the file ends with a whole record
