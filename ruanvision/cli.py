@@ -19,6 +19,7 @@ from .errors import RuanvisionError
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     "ruanvision.commands.campaign",
+    "ruanvision.commands.dataset",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
 )

@@ -225,9 +225,12 @@ def run_campaign(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
     bar.close()
     wall = time.monotonic() - t0
+    from .. import dataset
     from ..campaign.journal import read_journal
 
     contents = read_journal(camp.folder / "journal.jsonl")
+    data_files = dataset.write(dataset.build(contents, str(camp.folder / "journal.jsonl")),
+                               camp.folder)
     failed = [s for s in contents.steps if s["status"] != "ok"]
     summary = {"folder": str(camp.folder), "steps": len(contents.steps), "planned": len(plan),
                "failed": [{"index": s["index"], "config": s["config"], "reason": s["reason"]}
@@ -235,7 +238,8 @@ def run_campaign(args: argparse.Namespace) -> int:
                "measured_now": len(result.measured), "wall_s": round(wall, 2),
                "recording": str(camp.folder / "campaign.rrd"),
                "journal": str(camp.folder / "journal.jsonl"),
-               "measurements": str(camp.folder / "measurements.csv")}
+               "measurements": str(camp.folder / "measurements.csv"),
+               "dataset": [str(f) for f in data_files]}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -246,4 +250,5 @@ def run_campaign(args: argparse.Namespace) -> int:
         print(f"  recording:    {summary['recording']}  (ruanvision review to open it)")
         print(f"  journal:      {summary['journal']}")
         print(f"  measurements: {summary['measurements']}")
+        print(f"  dataset:      {', '.join(summary['dataset'])}")
     return 0

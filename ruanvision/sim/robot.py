@@ -94,6 +94,16 @@ class Shape:
         return (np.einsum("nij,nj->ni", R, pos) + self.elem_pos[e],
                 np.einsum("nij,njk->nik", R, rot))
 
+    def base_arcs(self, n_segments: int) -> F64:
+        """(n, 3) [kappa 1/mm, phi rad, s mm] of each segment at its base element.
+
+        Exactly the segment's PCC arc when gravity is off (the spring bend is uniform).
+        """
+        per = len(self.elem_len) // n_segments
+        b = self.elem_bend[::per][:n_segments]
+        return np.column_stack([np.hypot(b[:, 0], b[:, 1]), np.arctan2(b[:, 1], b[:, 0]),
+                                self.segment_lengths_mm])
+
     @property
     def tip_mm(self) -> F64:
         return self.at_material([self.elem_mat[-1]])[0][0]

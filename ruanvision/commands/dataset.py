@@ -1,0 +1,93 @@
+"""``ruanvision dataset`` and ``ruanvision reach``: the validation table, the matrix, the inverse."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .. import dataset as ds
+from ..errors import DatasetError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "dataset", help="build dataset.csv and matrix.csv from a campaign",
+        description="Build the validation dataset (dataset.csv: per configuration the median marker "
+                    "poses, their spread, the PCC arcs fitted per segment, displacements from rest), "
+                    "the pose-to-springs matrix (matrix.csv) and the list of failed steps "
+                    "(failed.csv) from a campaign folder's journal. Run at the end of every campaign.")
+    p.add_argument("folder", type=Path, metavar="DIR", help="campaign folder")
+    p.add_argument("--format", default="csv", metavar="LIST",
+                   help=f"comma-separated formats among {', '.join(ds.FORMATS)} "
+                        "(xlsx needs the excel extra)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write there instead of the campaign folder")
+    p.add_argument("--json", action="store_true", help="print a summary as JSON")
+    p.set_defaults(func=run_dataset)
+
+    r = sub.add_parser(
+        "reach", help="which springs bring the end effector to a point",
+        description="Find the measured configuration whose end effector is nearest the target "
+                    "(position, and orientation when --tilt is given), with the next best few, and "
+                    "warn when the target lies outside the measured workspace (its convex hull).")
+    r.add_argument("--matrix", required=True, type=Path, metavar="M",
+                   help="matrix.csv, or a campaign folder holding one")
+    r.add_argument("x", type=float, help="target x (mm, rig world frame)")
+    r.add_argument("y", type=float, help="target y (mm)")
+    r.add_argument("z", type=float, help="target z (mm, down from the base)")
+    r.add_argument("--tilt", type=float, metavar="DEG", help="wanted tilt of the end effector's axis")
+    r.add_argument("--direction", type=float, metavar="DEG",
+                   help="wanted bending direction (needs --tilt)")
+    r.add_argument("--mm-per-deg", type=float, default=1.0,
+                   help="weight of orientation: degrees of error that cost as much as 1 mm")
+    r.add_argument("--top", type=int, default=3, help="how many runners-up to show")
+    r.add_argument("--json", action="store_true", help="print the answer as JSON")
+    r.set_defaults(func=run_reach, parser=r)
+
+
+def run_dataset(args: argparse.Namespace) -> int:
+    formats = [f.strip() for f in args.format.split(",") if f.strip()]
+    data = ds.build_from_folder(args.folder)
+    out = args.out or args.folder
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DatasetError(f"{out}: cannot create folder: {exc.strerror}") from exc
+    files = ds.write(data, out, formats)
+    counts = data.table["status"].value_counts().to_dict()
+    if args.json:
+        print(json.dumps({"files": [str(f) for f in files], "configurations": len(data.table),
+                          "status": counts, "failed_steps": len(data.failed),
+                          "end_effector": data.end_effector}))
+        return 0
+    print(f"{args.folder}: {len(data.table)} configuration(s) "
+          f"({', '.join(f'{v} {k}' for k, v in counts.items())}), "
+          f"{len(data.failed)} failed step(s); end effector = marker {data.end_effector}")
+    for f in files:
+        print(f"  wrote {f}")
+    return 0
+
+
+def run_reach(args: argparse.Namespace) -> int:
+    if args.direction is not None and args.tilt is None:
+        args.parser.error("--direction needs --tilt")
+    if args.top < 0:
+        args.parser.error("--top must not be negative")
+    matrix = ds.load_matrix(args.matrix)
+    answer = ds.reach(matrix, (args.x, args.y, args.z), tilt_deg=args.tilt,
+                      direction_deg=args.direction, mm_per_deg=args.mm_per_deg, top=args.top)
+    if args.json:
+        print(json.dumps(answer.to_dict()))
+        return 0
+    b = answer.best
+    print(f"target ({args.x:g}, {args.y:g}, {args.z:g}) mm: configuration {b.config} "
+          f"(springs {b.springs}) reaches ({b.position_mm[0]:.1f}, {b.position_mm[1]:.1f}, "
+          f"{b.position_mm[2]:.1f}) mm, {b.distance_mm:.1f} mm away"
+          + (f", {b.angle_deg:.1f} deg off" if b.angle_deg is not None else ""))
+    for c in answer.others:
+        print(f"  next: {c.config:8s} springs {c.springs:10s} {c.distance_mm:6.1f} mm"
+              + (f" {c.angle_deg:5.1f} deg" if c.angle_deg is not None else ""))
+    if answer.inside_hull is False:
+        print("warning: the target lies outside the measured workspace (the convex hull of the "
+              "measured end-effector positions): no configuration is known to reach it")
+    return 0
