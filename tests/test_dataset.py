@@ -46,12 +46,12 @@ def run_campaign(folder, rig, codes=CODES, repeats=2, fail_names=()):
 def campaign(tmp_path_factory, sim_rig):
     rig = pure_pcc_rig(sim_rig)
     folder = tmp_path_factory.mktemp("campaign")
-    contents, robot = run_campaign(folder, rig)
+    contents, _robot = run_campaign(folder, rig)
     return folder, contents, rig
 
 
 def test_one_row_per_configuration_with_spring_columns(campaign):
-    folder, contents, _ = campaign
+    _folder, contents, _ = campaign
     data = ds.build(contents)
     t = data.table
     assert list(t["config"]) == list(CODES)
