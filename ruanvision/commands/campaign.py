@@ -113,6 +113,7 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
     clock = SimClock(speed) if sim_driver and sim_cameras else WallClock()
     closers: list[Any] = []
     robot = None
+    cam_desc: Any
     try:
         if sim_driver:
             from ..sim.robot import SimRobot
@@ -137,17 +138,17 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
         closers.append(cameras.close)
         tracker = Tracker(rig)
     except BaseException:
-        for close in reversed(closers):
-            close()
+        for fn in reversed(closers):
+            fn()
         raise
 
-    def close() -> None:
+    def close_all() -> None:
         for fn in reversed(closers):
             fn()
 
     return session.Hardware(driver=driver, cameras=cameras, tracker=tracker, clock=clock,
                             description={"driver": port, "cameras": cam_desc, "speed": speed},
-                            close=close)
+                            close=close_all)
 
 
 class ProgressBar:

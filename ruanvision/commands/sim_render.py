@@ -55,9 +55,8 @@ def run_render(args: argparse.Namespace) -> int:
         path = args.out / f"{name}.png"
         if not cv2.imwrite(str(path), image):
             raise InputError(f"{path}: cannot write image")
-    truth = shape.truth(rig.marker_names)
-    truth["config"] = config.code
-    truth["rig"] = rig.name
+    truth: dict[str, object] = {"config": config.code, "rig": rig.name,
+                                **shape.truth(rig.marker_names)}
     (args.out / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
     print(f"{config.code}: wrote {', '.join(f'{n}.png' for n in images)} and truth.json "
           f"to {args.out}")
