@@ -14,7 +14,8 @@ message as one line and exits with status 2. Library errors are wrapped with
     ├── DriverError             the SMA driver link
     │   ├── DriverTimeout          no answer within the timeout
     │   ├── DriverProtocolError    a malformed or unexpected reply
-    │   ├── DriverRefused          the device answered with an error
+    │   ├── DriverRefused          the driver refused a command (device reply or host check)
+    │   │   └── SpringCoolingDown     a spring is still in its cool-down
     │   └── DriverDisconnected     the port went away
     ├── CampaignError           a campaign cannot start or resume
     └── DatasetError            a dataset, matrix or prediction is unusable
@@ -64,7 +65,28 @@ class DriverProtocolError(DriverError):
 
 
 class DriverRefused(DriverError):
-    """The driver answered a command with an error reply."""
+    """The driver refused a command: the device's error reply (``code`` is its
+    error code, ``fields`` its KEY=VALUE details), or the host's own check of
+    the same safety rule before sending (``code`` then says which rule)."""
+
+    def __init__(self, message: str, code: str = "", fields: dict[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.fields = dict(fields or {})
+
+
+class SpringCoolingDown(DriverRefused):
+    """A spring switched off less than the cool-down ago may not heat yet.
+
+    ``springs`` names them (``('1A',)``); ``remaining_s`` is the longest wait,
+    seconds of robot time (the clock the driver's spring timers run on).
+    """
+
+    def __init__(self, message: str, springs: tuple[str, ...], remaining_s: float,
+                 fields: dict[str, str] | None = None) -> None:
+        super().__init__(message, "COOLING", fields)
+        self.springs = springs
+        self.remaining_s = remaining_s
 
 
 class DriverDisconnected(DriverError):

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RigFileError
-from .settings import SimSettings
+from .settings import DriverSettings, SimSettings
 from .tables import TableReader, load_section
 
 DEFAULT_RIG_NAME = "ruan-sim.toml"
@@ -72,10 +72,12 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class DriverSpec:
-    """``[driver]``: ``port`` is "sim", a device path or a pyserial URL."""
+    """``[driver]``: ``port`` is "sim", a device path or a pyserial URL; the
+    optional keys (timeouts, heartbeat, duty...) are :class:`DriverSettings`."""
 
     port: str
-    baudrate: int
+    baudrate: int = 115200
+    settings: DriverSettings = field(default_factory=DriverSettings)
 
     @property
     def simulated(self) -> bool:
@@ -217,8 +219,10 @@ def _cameras(top: TableReader) -> tuple[CameraSpec, ...]:
 def _driver(d: TableReader) -> DriverSpec:
     port = d.string("port")
     baud = d.integer("baudrate", positive=True)
-    d.finish()
-    return DriverSpec(port, baud)
+    settings = load_section(DriverSettings, d)  # the optional keys; finishes the table
+    if settings.duty is not None and not 1 <= len(settings.duty) <= 12:
+        d.fail("duty", f"expected one duty (0-1) per spring, got {len(settings.duty)}")
+    return DriverSpec(port, baud, settings)
 
 
 def _check_sim(top: TableReader, sim: SimSettings, robot: RobotSpec) -> None:

@@ -67,3 +67,27 @@ class SimSettings:
     hysteresis_bend_deg: float = setting(
         0.3, "play of each segment's bend: the pose lags reversals by this much", minimum=0.0)
     render: SimRenderSettings = SimRenderSettings()
+
+
+@dataclass(frozen=True)
+class DriverSettings:
+    """Optional keys of ``[driver]`` beside ``port`` and ``baudrate``: how the host
+    talks to the SMA driver. The safety limits themselves live in the firmware
+    (and the simulated device); the host reads them in the handshake."""
+
+    timeout_s: float = setting(
+        0.5, "wait for one reply before retrying the command (wall time)", positive=True)
+    retries: int = setting(
+        3, "resends of a command after a timeout or a corrupted line", minimum=0, maximum=20)
+    heartbeat_s: float = setting(
+        0.25, "ping the board when the link has been idle this long; below half its "
+              "watchdog (1 s on the shipped firmware)", positive=True)
+    reconnect_attempts: int = setting(
+        3, "tries to reopen a lost port before a command gives up", minimum=0, maximum=100)
+    reconnect_delay_s: float = setting(0.5, "pause between reconnection tries", minimum=0.0)
+    boot_wait_s: float = setting(
+        3.0, "how long the handshake keeps trying: opening an UNO's port resets it and "
+             "its bootloader runs first", positive=True)
+    duty: tuple[float, ...] | None = setting(
+        None, "heating power (PWM duty 0-1) per spring in bitmask order (1A, 1B, 1C, 2A...); "
+              "default full power; below 1 only on PWM pins", minimum=0.0, maximum=1.0)

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ..rig import resolve_rig, resolve_rig_path
-from ..settings import SimSettings
+from ..settings import DriverSettings, SimSettings
 from ..tables import describe_section
 from . import add_rig_argument
 
@@ -48,6 +48,6 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_keys(args: argparse.Namespace) -> int:
-    for line in describe_section(SimSettings, "sim"):
+    for line in describe_section(SimSettings, "sim") + describe_section(DriverSettings, "driver"):
         print(line)
     return 0
