@@ -53,6 +53,12 @@ from .status import DriverLimits, DriverStatus
 if TYPE_CHECKING:
     from .simdevice import SimDevice
 
+#: The protocol version this client speaks (the handshake refuses any other).
+SUPPORTED_PROTOCOL = p.PROTOCOL_VERSION
+#: The host's on-time cut is a backstop: it comes this much after the board's
+#: limit (relative, then absolute, robot seconds), so that a small difference
+#: between the host's clock and the board's never makes it the usual cut.
+HOST_CUT_MARGIN = (0.05, 0.25)
 #: Slice of one blocking read (s): bounds how late a deadline or a stop is noticed.
 _READ_SLICE_S = 0.01
 _EXPECTED = {"HELLO": "HELLO", "PING": "PONG", "SET": "SET", "OFF": "OFF", "STATUS": "STATUS",
@@ -255,15 +261,16 @@ class SerialDriver:
                 tuple(waits), longest)
 
     def _enforce_on_time(self) -> None:
-        """Switch off springs that reached the on-time limit by our clock (the
-        board does it too; whichever comes first)."""
+        """Switch off springs past the on-time limit by our clock: the backstop
+        for a board whose own cut failed (see HOST_CUT_MARGIN)."""
         lim = self.limits
         if lim is None or not self._model_on:
             return
         now = self.clock.now()
+        limit = lim.max_on_s * (1.0 + HOST_CUT_MARGIN[0]) + HOST_CUT_MARGIN[1]
         expired = 0
         for i in range(len(self._on_since)):
-            if self._model_on >> i & 1 and now - self._on_since[i] >= lim.max_on_s:
+            if self._model_on >> i & 1 and now - self._on_since[i] >= limit:
                 expired |= 1 << i
         if expired:
             self.stats.host_cuts += bin(expired).count("1")
@@ -315,10 +322,10 @@ class SerialDriver:
                         f"({last}); is the ruan_driver sketch flashed, and the baud rate "
                         f"{self.baudrate}?") from None
         proto = reply.int_field("proto")
-        if proto != p.PROTOCOL_VERSION:
+        if proto != SUPPORTED_PROTOCOL:
             raise DriverProtocolError(
                 f"driver on {self.port!r} speaks protocol version {proto}; this ruanvision speaks "
-                f"version {p.PROTOCOL_VERSION}: flash the firmware that ships with it")
+                f"version {SUPPORTED_PROTOCOL}: flash the firmware that ships with it")
         lim = DriverLimits(
             protocol=proto, firmware=reply.field("fw"), n_springs=reply.int_field("springs"),
             pwm_mask=reply.int_field("pwm", 16), max_on_s=reply.int_field("max_on_ms") / 1000.0,
