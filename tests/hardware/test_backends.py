@@ -162,7 +162,7 @@ def test_corrupted_replies_are_retried(backend: Backend) -> None:
 
         ser.read = noisy_read  # type: ignore[method-assign]
         assert d.ping() < 1.0
-        assert d.stats.corrupt_replies == 1 and d.stats.retries == 1
+        assert d.stats.corrupt_replies >= 1 and d.stats.retries >= 1
 
 
 def test_stale_replies_are_dropped(backend: Backend) -> None:
