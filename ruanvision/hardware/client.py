@@ -316,6 +316,8 @@ class SerialDriver:
                 break
             except _Retry as exc:
                 last = exc
+                if not exc.timeout:
+                    time.sleep(0.1)  # a chattering port (boot noise, an echo) must not make a busy loop
                 if time.monotonic() >= deadline:
                     raise DriverTimeout(
                         f"driver on {self.port!r}: no handshake within {self.settings.boot_wait_s:g} s "
@@ -441,9 +443,9 @@ class SerialDriver:
                 raw = self._lines.popleft()
                 try:
                     reply = p.parse_reply(p.unframe(raw, p.MAX_REPLY_LINE))
-                except p.FrameError as exc:
+                except DriverProtocolError as exc:  # corrupted, or not this protocol (an echo...)
                     self.stats.corrupt_replies += 1
-                    raise _Retry(f"corrupted reply: {exc}") from None
+                    raise _Retry(f"bad reply: {exc}") from None
                 if reply.kind == "BOOT":
                     self._board_reset()
                     continue
