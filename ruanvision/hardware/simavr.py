@@ -328,3 +328,44 @@ class SimavrBoard:
     def mask_now(self) -> int:
         timeline = self.mask_timeline()
         return timeline[-1][1] if timeline else 0
+
+
+def build_hex(elf: Path | None = None) -> Path:
+    """The Intel HEX that avrdude flashes, beside the ELF."""
+    elf = elf or build_firmware()
+    hexfile = elf.with_suffix(".hex")
+    if not hexfile.is_file():
+        _run(["avr-objcopy", "-O", "ihex", "-R", ".eeprom", str(elf), str(hexfile)])
+    return hexfile
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ruanvision.hardware.simavr build|run``: build the firmware
+    (ELF and HEX), or run it in simavr on a pty until Ctrl-C."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m ruanvision.hardware.simavr", description=main.__doc__)
+    ap.add_argument("action", choices=("build", "run"))
+    ap.add_argument("--link", default="/tmp/ruan-uno", help="run: the pty's stable path")
+    ap.add_argument("--speed", type=float, default=1.0, help="run: simulated s per wall s (0: max)")
+    args = ap.parse_args(argv)
+    try:
+        elf = build_firmware()
+        if args.action == "build":
+            print(elf)
+            print(build_hex(elf))
+            return 0
+        with SimavrBoard(args.link, speed=args.speed, elf=elf) as board:
+            print(f"ruan_driver running in simavr on {board.path} (Ctrl-C stops it)", flush=True)
+            while board.running:
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        return 0
+    except DriverError as exc:
+        print(f"error: {exc}")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -26,19 +26,24 @@ from ruanvision.sim.robot import SimRobot
 REQUIRE_FIRMWARE = os.environ.get("RUANVISION_REQUIRE_FIRMWARE") == "1"
 
 
-@pytest.fixture(scope="session")
-def firmware() -> tuple[Path, Path]:
-    """(ELF, harness) built once per session, or a skip (a failure in CI)."""
+def firmware_or_skip(require: bool) -> tuple[Path, Path]:
+    """Build the firmware and the harness; skip (or, if ``require``, fail) without the tools."""
     from ruanvision.hardware import simavr
 
     missing = simavr.missing_tools()
     if missing:
         reason = ("firmware in the loop needs gcc-avr avr-libc arduino-core-avr simavr "
                   f"libsimavr-dev; missing: {', '.join(missing)}")
-        if REQUIRE_FIRMWARE:
+        if require:
             pytest.fail(reason + " (RUANVISION_REQUIRE_FIRMWARE=1)")
         pytest.skip(reason)
     return simavr.build_firmware(), simavr.build_harness()
+
+
+@pytest.fixture(scope="session")
+def firmware() -> tuple[Path, Path]:
+    """(ELF, harness) built once per session, or a skip (a failure in CI)."""
+    return firmware_or_skip(REQUIRE_FIRMWARE)
 
 
 class Backend:

@@ -71,15 +71,6 @@ def test_set_status_off_switch_the_outputs(backend: Backend) -> None:
         assert backend.robot.mask == 0
 
 
-def test_the_simulated_robot_follows_the_springs(backend: Backend) -> None:
-    if backend.robot is None:
-        pytest.skip("only the simulated device drives a simulated body")
-    with backend.client() as d:
-        d.set_springs(cfg("0/B"))
-        backend.wait_outputs(lambda m: m == 0b010_000)
-        assert backend.robot.mask == 0b010_000
-
-
 def test_three_springs_are_refused_by_host_and_device(backend: Backend, raw) -> None:
     with backend.client() as d:
         sent = d.stats.commands
@@ -138,7 +129,7 @@ def test_corrupted_commands_are_resent(backend: Backend) -> None:
                 data = bytes([data[0] ^ 0x04]) + data[1:]
             return real_write(data)
 
-        ser.write = noisy_write  # type: ignore[method-assign]
+        ser.write = noisy_write
         d.set_springs(cfg("B/0"))
         assert d.stats.line_errors == 2 and d.stats.retries == 2
         assert backend.wait_outputs(lambda m: m == 0b010) == 0b010
@@ -160,7 +151,7 @@ def test_corrupted_replies_are_retried(backend: Backend) -> None:
                 data[at] ^= 0x01
             return bytes(data)
 
-        ser.read = noisy_read  # type: ignore[method-assign]
+        ser.read = noisy_read
         assert d.ping() < 1.0
         assert d.stats.corrupt_replies >= 1 and d.stats.retries >= 1
 

@@ -8,9 +8,10 @@ from ruanvision.hardware.fuzzlines import command_lines
 
 
 class Rig:
-    def __init__(self, **limits: int) -> None:
+    def __init__(self, max_on_ms: int = 15_000, cool_ms: int = 8_000, wdog_ms: int = 1_000) -> None:
         self.outputs: list[int] = []
-        self.core = DeviceCore(DeviceLimits(**limits), lambda mask, duty: self.outputs.append(mask))
+        limits = DeviceLimits(max_on_ms=max_on_ms, cool_ms=cool_ms, wdog_ms=wdog_ms)
+        self.core = DeviceCore(limits, lambda mask, duty: self.outputs.append(mask))
 
     def ask(self, payload: str, spring_ms: int, wall_ms: int | None = None) -> str:
         raw = self.core.feed(p.frame(payload), spring_ms, spring_ms if wall_ms is None else wall_ms)

@@ -12,7 +12,7 @@ import pytest
 
 from ruanvision.hardware.device import DeviceCore
 from ruanvision.hardware.fuzzlines import command_lines
-from ruanvision.hardware.simavr import SimavrBoard, sketch_pins
+from ruanvision.hardware.simavr import PinEvent, SimavrBoard, sketch_pins
 
 from .conftest import RawLink
 
@@ -33,7 +33,7 @@ def test_baud_rate_registers_say_115200(board: SimavrBoard) -> None:
 
 
 def test_pins_low_from_reset(board: SimavrBoard) -> None:
-    first = {}
+    first: dict[str, PinEvent] = {}
     for ev in board.pins:
         first.setdefault(ev.pin, ev)
     assert set(board.spring_pins) <= set(first)
@@ -67,3 +67,15 @@ def test_answers_like_its_python_twin(board: SimavrBoard) -> None:
         link.close()
     assert board.running and board.boots == 1 and board.exit_line is None
 
+
+
+def test_missing_tools_skip_or_fail(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ruanvision.hardware import simavr
+
+    from .conftest import firmware_or_skip
+
+    monkeypatch.setattr(simavr, "missing_tools", lambda: ["avr-gcc"])
+    with pytest.raises(pytest.skip.Exception, match="missing: avr-gcc"):
+        firmware_or_skip(require=False)
+    with pytest.raises(pytest.fail.Exception, match="RUANVISION_REQUIRE_FIRMWARE=1"):
+        firmware_or_skip(require=True)
