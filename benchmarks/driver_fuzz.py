@@ -107,16 +107,21 @@ def fuzz_firmware(lines: list[bytes]) -> dict[str, int]:
             import serial
 
             ser = serial.serial_for_url(board.path, timeout=0.01)
+            time.sleep(0.03)  # the BOOT line may still be on its way through simavr's pty thread
+            ser.reset_input_buffer()
             splitter = p.LineSplitter(p.MAX_REPLY_LINE)
             try:
-                for line in lines:
+                for k, line in enumerate(lines):
                     ser.write(line)
                     got: list[bytes] = []
                     deadline = time.monotonic() + 2.0
                     while not got and time.monotonic() < deadline:
                         got += splitter.feed(ser.read(ser.in_waiting or 1))
+                    counts["resets"] += sum(g.startswith(b"- BOOT ") for g in got)
+                    got = [g for g in got if not g.startswith(b"- BOOT ")]
                     time.sleep(0.0005)
                     got += splitter.feed(ser.read(ser.in_waiting))  # a second reply would show here
+                    board.wait_tx(k + 2)  # its pin events and arrival time are read by now
                     payload = check_reply(line, got, counts)
                     if payload is None or not board.rx_newlines:
                         continue

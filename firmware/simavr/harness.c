@@ -16,7 +16,7 @@
  *   R 0.123456              a '\n' entered the UART from the host
  *   T 0.123456              a '\n' left the UART toward the host
  *   UART ubrr=16 u2x=1      the baud registers, once, 50 ms after reset
- *   TIME 1.000000           every simulated second, so a reader knows "now"
+ *   TIME 0.100000           every 0.1 simulated second, so a reader knows "now"
  *   EXIT state=N t          the core stopped (N: simavr cpu state) -> exit 3
  *
  * Built by ruanvision/hardware/simavr.py into firmware/build/ with
@@ -162,7 +162,7 @@ int main(int argc, char **argv) {
   signal(SIGPIPE, SIG_IGN);
 
   double wall0 = wall_seconds();
-  double next_tick = 1.0;
+  double next_tick = 0.1;
   int baud_reported = 0;
   while (!stop_requested) {
     for (int k = 0; k < 4000; k++) {
@@ -181,7 +181,7 @@ int main(int argc, char **argv) {
     }
     if (sim >= next_tick) {
       printf("TIME %.6f\n", sim);
-      next_tick += 1.0;
+      next_tick += 0.1;
     }
     if (speed > 0) {
       // Throttle: never run ahead of wall time x speed.

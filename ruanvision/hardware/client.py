@@ -493,8 +493,8 @@ class SerialDriver:
                           for i in range(mask.bit_length()) if mask >> i & 1)
             remaining = reply.int_field("ms") / 1000.0
             return SpringCoolingDown(
-                f"driver on {self.port!r}: spring(s) {', '.join(names)} still cooling down for "
-                f"{remaining:.2f} s", names, remaining, fields)
+                f"driver on {self.port!r} refused {what!r}: spring(s) {', '.join(names)} still "
+                f"cooling down for {remaining:.2f} s", names, remaining, fields)
         return DriverRefused(message, reply.name, fields)
 
     def _parse_status(self, reply: p.Reply) -> DriverStatus:

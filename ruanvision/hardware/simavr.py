@@ -204,6 +204,7 @@ class SimavrBoard:
         self.exit_line: str | None = None
         self.boots = 0
         self.sim_time_s = 0.0  # the latest simulated time the harness reported
+        self._reported_at = time.monotonic()  # when (wall time) it did
         self._proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None
         self._ready = threading.Event()
@@ -224,6 +225,7 @@ class SimavrBoard:
             self.rx_newlines.clear()
             self.tx_newlines.clear()
             self.sim_time_s = 0.0
+            self._reported_at = time.monotonic()
         self._proc = subprocess.Popen(
             [str(self.harness), str(self.elf), "--speed", f"{self.speed:g}", "--link", str(self.link)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1)
@@ -286,23 +288,44 @@ class SimavrBoard:
                 continue
             tag = words[0]
             with self._lock:
+                t: float | None = None
                 if tag == "P" and len(words) == 4:
-                    self.pins.append(PinEvent(float(words[3]), words[1], int(words[2])))
-                    self.sim_time_s = float(words[3])
+                    t = float(words[3])
+                    self.pins.append(PinEvent(t, words[1], int(words[2])))
                 elif tag == "R" and len(words) == 2:
-                    self.rx_newlines.append(float(words[1]))
-                    self.sim_time_s = float(words[1])
+                    t = float(words[1])
+                    self.rx_newlines.append(t)
                 elif tag == "T" and len(words) == 2:
-                    self.tx_newlines.append(float(words[1]))
-                    self.sim_time_s = float(words[1])
+                    t = float(words[1])
+                    self.tx_newlines.append(t)
                 elif tag == "TIME" and len(words) == 2:
-                    self.sim_time_s = float(words[1])
+                    t = float(words[1])
                 elif tag == "UART":
                     self.uart = {k: int(v) for k, v in (w.split("=") for w in words[1:])}
                 elif tag == "PTY":
                     self._ready.set()
                 elif tag == "EXIT":
                     self.exit_line = raw.strip()
+                if t is not None:
+                    self.sim_time_s = t
+                    self._reported_at = time.monotonic()
+
+    def sim_now(self) -> float:
+        """The chip's simulated time now (s): the last report, plus the wall time
+        since, at ``speed``, never more than one report interval (0.1 s) ahead."""
+        with self._lock:
+            ahead = (time.monotonic() - self._reported_at) * (self.speed or 1.0)
+            return self.sim_time_s + min(ahead, 0.1)
+
+    def wait_tx(self, count: int, timeout_s: float = 2.0) -> bool:
+        """Wait until ``count`` lines have left the chip's UART. Pin events come
+        before the reply in the harness's output, so they are all read then."""
+        deadline = time.monotonic() + timeout_s
+        while len(self.tx_newlines) < count:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.001)
+        return True
 
     # -- what the pins did ----------------------------------------------------------
     def mask_timeline(self, since_s: float = 0.0) -> list[tuple[float, int]]:

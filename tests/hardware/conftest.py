@@ -46,6 +46,23 @@ def firmware() -> tuple[Path, Path]:
     return firmware_or_skip(REQUIRE_FIRMWARE)
 
 
+class BoardClock:
+    """The simulated chip's own time, as a Clock: the host's spring model then
+    runs on exactly the board's clock even when simavr falls behind its speed."""
+
+    def __init__(self, board: object) -> None:
+        self.board = board
+        self.speed = float(board.speed)  # type: ignore[attr-defined]
+
+    def now(self) -> float:
+        return float(self.board.sim_now())  # type: ignore[attr-defined]
+
+    def sleep(self, seconds: float) -> None:
+        target = self.now() + seconds
+        while self.now() < target:
+            time.sleep(0.002)
+
+
 class Backend:
     """One device behind a pty at a stable path, with what its outputs did."""
 
@@ -53,7 +70,7 @@ class Backend:
         self.kind = kind
         self.speed = speed  # device seconds (spring timers) per wall second
         self.link = link
-        self.clock = SimClock(speed)
+        self.clock: SimClock | BoardClock = SimClock(speed)
         if kind == "sim":
             self.robot: SimRobot | None = SimRobot(resolve_rig(None))
             self.device: SimDevice | None = SimDevice(robot=self.robot, clock=self.clock, link=link)
@@ -65,6 +82,7 @@ class Backend:
             self.robot = None
             self.device = None
             self.board = SimavrBoard(link, speed=speed, elf=fw[0], harness=fw[1])
+            self.clock = BoardClock(self.board)
         # The device's watchdog runs on wall time in the simulated device, on
         # millis() (simulated time) in the firmware.
         self.watchdog_speed = 1.0 if kind == "sim" else speed
@@ -116,7 +134,7 @@ class Backend:
 
     def device_sleep(self, seconds: float) -> None:
         """Sleep ``seconds`` of the device's spring clock."""
-        time.sleep(seconds / self.speed)
+        self.clock.sleep(seconds)
 
     def settings(self, **overrides: object) -> DriverSettings:
         # Heartbeats must come well within the watchdog in wall time.
@@ -158,8 +176,9 @@ def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]
 def fast_backend(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]:
     """A device whose clock runs faster than real time: for the spring timers
     (on-time limit, cool-down). simavr reaches only about 4.7x unthrottled on this
-    kind of machine; 3x leaves room, so its clock keeps up with the host's."""
-    yield from _backend(request, tmp_path, request.param, 20.0 if request.param == "sim" else 3.0)
+    kind of machine; at 2x it keeps up under load, and the board's watchdog (1 s of
+    simulated time) still leaves a busy host 0.5 s of wall time per heartbeat."""
+    yield from _backend(request, tmp_path, request.param, 20.0 if request.param == "sim" else 2.0)
 
 
 class RawLink:
@@ -167,8 +186,14 @@ class RawLink:
 
     def __init__(self, path: str) -> None:
         self.ser = serial.serial_for_url(path, timeout=0.01)
+        # pyserial flushes the input on open, which may cut a BOOT line in flight
+        # (simavr's pty thread writes it a little after the chip sent it): let it
+        # land, and drop it whole.
+        time.sleep(0.03)
+        self.ser.reset_input_buffer()
         self.splitter = p.LineSplitter(p.MAX_REPLY_LINE)
         self.last_write_s = 0.0
+        self.boots = 0
 
     def send(self, data: bytes) -> None:
         self.ser.write(data)
@@ -180,7 +205,9 @@ class RawLink:
         deadline = time.monotonic() + timeout_s
         while len(out) < n and time.monotonic() < deadline:
             for line in self.splitter.feed(self.ser.read(self.ser.in_waiting or 1)):
-                if b" BOOT " not in line:
+                if line.startswith(b"- BOOT "):
+                    self.boots += 1  # the chip reset: a test that did not expect it says so
+                else:
                     out.append(line)
         return out
 

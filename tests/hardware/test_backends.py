@@ -342,13 +342,13 @@ def test_on_time_limit_cuts_a_spring(fast_backend: Backend) -> None:
     b = fast_backend
     with b.client() as d:
         d.set_springs(cfg("0/BC"))
-        t0 = time.monotonic()
+        t0 = b.clock.now()
         assert b.wait_outputs(lambda m: m == 0b110_000) == 0b110_000
         assert b.wait_outputs(lambda m: m == 0, 20.0 / b.speed) == 0
-        held = (time.monotonic() - t0) * b.speed
+        held = b.clock.now() - t0
         assert 14.0 < held < 16.5
         st = d.status()
-        assert st.cut_mask == 0b110_000 and st.springs_cut == ("2B", "2C")
+        assert st.cut_mask == 0b110_000 and st.springs_cut == ("2B", "2C"), (d.stats, held)
         assert st.on_mask == 0 and not st.watchdog_tripped
         assert 7.0 < st.cooldown_s[4] <= 8.0
         if b.board is not None:

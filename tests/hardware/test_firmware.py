@@ -49,10 +49,12 @@ def test_answers_like_its_python_twin(board: SimavrBoard) -> None:
     lines = command_lines(400, seed=5)
     ms = re.compile(r"(on_ms|cool_ms|ms)=[0-9,]+")
     try:
-        for line in lines:
+        for k, line in enumerate(lines):
             link.send(line)
-            got = link.lines(1, timeout_s=1.0)
+            got = link.lines(1, timeout_s=3.0)
+            assert link.boots == 0, f"the chip reset after {line!r}"
             assert len(got) == 1, line
+            assert board.wait_tx(k + 2)  # the BOOT line, then one reply per line
             t_ms = int(board.rx_newlines[-1] * 1000)
             want = twin.feed(line, t_ms, t_ms)
             mine = ms.sub(r"\1=*", got[0].decode("ascii")).rsplit("*", 1)[0]
