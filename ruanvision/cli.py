@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "ruanvision.commands.dataset",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
+    "ruanvision.commands.driver",
 )
 
 EXIT_USAGE = 2

@@ -4,7 +4,6 @@ import csv
 import json
 
 import pytest
-from campaign_fakes import FakeDriver, RecordingSource, TruthTracker
 
 from ruanvision.campaign import session
 from ruanvision.campaign.journal import read_journal
@@ -12,6 +11,7 @@ from ruanvision.campaign.plan import build_plan
 from ruanvision.configs import Configuration
 from ruanvision.sim.clock import SimClock
 from ruanvision.sim.robot import SimRobot
+from tests.campaign_fakes import FakeDriver, RecordingSource, TruthTracker
 
 CONFIGS = [Configuration.parse(c) for c in ("0/0", "A/0", "0/BC", "CA/AB")]
 

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from campaign_fakes import FakeDriver, RecordingSource, TruthTracker
 
 from ruanvision import dataset as ds
 from ruanvision.campaign import session
@@ -18,6 +17,7 @@ from ruanvision.cli import main
 from ruanvision.configs import Configuration
 from ruanvision.sim.clock import SimClock
 from ruanvision.sim.robot import SimRobot
+from tests.campaign_fakes import FakeDriver, RecordingSource, TruthTracker
 
 CODES = ("0/0", "A/0", "B/0", "0/AB", "A/BC", "CA/C")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -119,7 +120,7 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
             from ..sim.robot import SimRobot
 
             robot = SimRobot(rig)
-        spec = type(rig.driver)(port, rig.driver.baudrate) if port != rig.driver.port else rig.driver
+        spec = dataclasses.replace(rig.driver, port=port)
         driver = open_driver(spec, rig.robot.n_segments, robot=robot, clock=clock)
         closers.append(driver.close)
         if sim_cameras:
