@@ -57,7 +57,7 @@ def main() -> None:
             proc.wait()
             proc.stderr.close()
             print(f"kill {k + 1}: SIGKILL after {delay:.1f} s, {committed(folder)} steps committed")
-        proc = subprocess.run(base + ["--resume", str(folder), "--json"], capture_output=True,
+        proc = subprocess.run([*base, "--resume", str(folder), "--json"], capture_output=True,
                               text=True, env=env)
         if proc.returncode != 0:
             sys.exit(f"final resume failed ({proc.returncode}): {proc.stderr.strip()}")

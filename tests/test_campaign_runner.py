@@ -111,3 +111,30 @@ def test_a_partial_last_journal_line_is_cut_on_resume(tmp_path, sim_rig):
     session.run(camp2, hw2, resumed=contents2)
     assert sorted(read_journal(path).done) == [0, 1]
     json.loads(path.read_bytes().splitlines()[-1])  # the file ends with a whole record
+
+
+def test_the_campaign_runs_through_the_real_driver_on_a_pty(tmp_path, sim_rig):
+    """The same serial client as on the lab's UNO, against the simulated board."""
+    from ruanvision.hardware import open_driver
+
+    clock = SimClock(300.0)
+    robot = SimRobot(sim_rig)
+    source = RecordingSource(sim_rig, robot, clock)
+    driver = open_driver(sim_rig.driver, 2, robot=robot, clock=clock)
+    seen_masks = []
+    original = robot.set_springs
+
+    def spy(mask, t, duty=None):
+        seen_masks.append(mask)
+        original(mask, t, duty)
+
+    robot.set_springs = spy
+    hw = session.Hardware(driver=driver, cameras=source, tracker=TruthTracker(source, sim_rig),
+                          clock=clock, description={"driver": "sim"}, close=driver.close)
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[1:3])
+    plan.check_limits(driver.limits.max_on_s, driver.limits.cooldown_s)
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    result = session.run(camp, hw)
+    assert result.measured == [0, 1] and result.failed == []
+    assert CONFIGS[1].mask in seen_masks and CONFIGS[2].mask in seen_masks
+    assert robot.mask == 0  # closed: everything off

@@ -8,6 +8,7 @@ hardware.
 
 from __future__ import annotations
 
+import dataclasses
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -79,12 +80,22 @@ class Plan:
                 f"the plan keeps springs on up to {self.max_on_time_s():.1f} s but the driver cuts "
                 f"them at {max_on_s:.1f} s: lower campaign.settle_max_s or the frame count")
         if min_cool_s is not None:
-            for a, b in zip(self.steps, self.steps[1:], strict=False):
-                shared = set(a.config.springs) & set(b.config.springs)
-                if shared and a.cool_s < min_cool_s:
-                    raise CampaignError(
-                        f"step {b.index} reheats spring {sorted(shared)[0]} after {a.cool_s:.1f} s but "
-                        f"the driver holds a {min_cool_s:.1f} s cool-down: raise campaign.cool_s")
+            # Walk the plan at its nominal pace: a spring may heat again only once the
+            # driver's cool-down since its release has passed.
+            released: dict[str, tuple[float, int]] = {}
+            t = 0.0
+            for st in self.steps:
+                for spring in st.config.springs:
+                    if spring in released and t - released[spring][0] < min_cool_s:
+                        raise CampaignError(
+                            f"step {st.index} ({st.config.code}) reheats spring {spring} "
+                            f"{t - released[spring][0]:.1f} s after step {released[spring][1]} "
+                            f"released it, but the driver holds a {min_cool_s:.1f} s cool-down: "
+                            "raise campaign.cool_s or return to rest between configurations")
+                t += self.step_duration_s(st) - st.cool_s
+                for spring in st.config.springs:
+                    released[spring] = (t, st.index)
+                t += st.cool_s
 
     def to_dict(self) -> list[dict[str, object]]:
         return [st.to_dict() for st in self.steps]
@@ -113,10 +124,12 @@ def format_duration(seconds: float) -> str:
 def build_plan(n_segments: int, settings: CampaignSettings,
                configs: Sequence[Configuration] | None = None, *, repeats: int | None = None,
                order: str | None = None, seed: int | None = None,
-               return_to_rest: bool | None = None) -> Plan:
+               return_to_rest: bool | None = None, spring_cooldown_s: float = 8.0) -> Plan:
     """The sweep: ``configs`` (all 7**n by default) ``repeats`` times, listed or shuffled.
 
     Arguments left ``None`` come from ``settings`` (the rig's ``[campaign]`` table).
+    Without returning to rest, a step waits before reheating a spring only as long
+    as the driver's cool-down (``spring_cooldown_s``, 8 s on the shipped firmware) needs.
     """
     configs = list(configs) if configs is not None else list(all_configurations(n_segments))
     if not configs:
@@ -141,13 +154,35 @@ def build_plan(n_segments: int, settings: CampaignSettings,
         sequence += [(c, r) for c in batch]
     steps = []
     for i, (config, r) in enumerate(sequence):
-        nxt = sequence[i + 1][0] if i + 1 < len(sequence) else None
         if config.is_rest:
             cool = 0.0  # nothing was heated
-        elif to_rest or nxt is None:
+        elif to_rest or i + 1 == len(sequence):
             cool = settings.cool_s
         else:
-            # Straight on to the next configuration: cool only if it reuses a spring.
-            cool = settings.cool_s if set(config.springs) & set(nxt.springs) else 0.0
+            cool = 0.0  # straight on; the cool-down of reused springs is added below
         steps.append(Step(i, config, r, settings.heat_min_s, settings.settle_max_s, cool))
-    return Plan(tuple(steps), settings)
+    plan = Plan(tuple(steps), settings)
+    if not to_rest:
+        plan = _hold_cooldowns(plan, spring_cooldown_s)
+    return plan
+
+
+def _hold_cooldowns(plan: Plan, cooldown_s: float) -> Plan:
+    """Lengthen the pause before any step that reheats a spring released less than
+    ``cooldown_s`` before it (at the plan's nominal pace), so the driver never refuses it."""
+    steps = list(plan.steps)
+    released: dict[str, float] = {}
+    t = 0.0
+    for i, st in enumerate(steps):
+        # Half a second of margin: the runner's pace is the nominal one only to within jitter.
+        wait = max((cooldown_s + 0.5 - (t - released[sp]) for sp in st.config.springs
+                    if sp in released), default=0.0)
+        if wait > 0 and i > 0:
+            prev = steps[i - 1]
+            steps[i - 1] = dataclasses.replace(prev, cool_s=prev.cool_s + wait)
+            t += wait
+        t += plan.step_duration_s(st) - st.cool_s
+        for sp in st.config.springs:
+            released[sp] = t
+        t += st.cool_s
+    return Plan(tuple(steps), plan.settings)

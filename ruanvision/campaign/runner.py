@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from ..configs import Configuration
-from ..errors import CampaignError
+from ..errors import CampaignError, SpringCoolingDown
 from ..hardware.cameras import CameraSource, Frames
 from ..rig import Rig
 from ..sim.clock import Clock
@@ -197,10 +197,21 @@ class Runner:
             result = self.tracker.track(frames.images)
             return frames, frame_record(result, frames, index)
 
+    def _switch_on(self, step: Step) -> None:
+        """Heat the step's springs; a spring still in the driver's cool-down is waited for."""
+        for _ in range(3):
+            try:
+                self.driver.set_springs(step.config)
+                return
+            except SpringCoolingDown as exc:
+                self._report(step, f"wait for {', '.join(exc.springs)} to cool")
+                self.clock.sleep(exc.remaining_s + 0.05)
+        self.driver.set_springs(step.config)
+
     def _attempt(self, step: Step) -> tuple[list[tuple[Frames, dict[str, Any]]], dict[str, Any]]:
         s = self.settings
         self._report(step, "heat" if step.heats else "settle")
-        self.driver.set_springs(step.config)
+        self._switch_on(step)
         t_on = self.clock.now()
         try:
             if step.heats:

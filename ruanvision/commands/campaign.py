@@ -190,6 +190,12 @@ def run_campaign(args: argparse.Namespace) -> int:
         start = len(resumed.done) if resumed else 0
         print(plan.describe(start=start))
         port = args.port or rig.driver.port
+        if port == "sim":
+            # The simulated board holds the shipped firmware's limits.
+            from ..hardware.device import DeviceLimits
+
+            lim = DeviceLimits()
+            plan.check_limits(lim.max_on_ms / 1000.0, lim.cool_ms / 1000.0)
         if port == "sim" and not args.camera_device and not args.replay:
             speed = args.speed or rig.campaign.sim_speed
             print(f"simulated rig at {speed:g}x real time: about "
@@ -199,7 +205,11 @@ def run_campaign(args: argparse.Namespace) -> int:
     hardware = open_hardware(rig, args)
     limits = getattr(hardware.driver, "limits", None)
     if limits is not None:
-        plan.check_limits(getattr(limits, "max_on_s", None), getattr(limits, "min_cool_s", None))
+        try:
+            plan.check_limits(getattr(limits, "max_on_s", None), getattr(limits, "cooldown_s", None))
+        except BaseException:
+            hardware.close()
+            raise
     if args.resume is None:
         folder = args.out if args.out is not None else session.default_folder(rig)
         try:
