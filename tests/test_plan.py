@@ -38,7 +38,7 @@ def test_repeats_and_seeded_shuffles():
 
 def test_limits_are_checked_before_anything_heats():
     plan = build_plan(2, dataclasses.replace(S, settle_max_s=20.0))
-    with pytest.raises(CampaignError, match="driver cuts them at 15.0 s"):
+    with pytest.raises(CampaignError, match=r"driver cuts them at 15\.0 s"):
         plan.check_limits(15.0, 8.0)
     short = build_plan(2, dataclasses.replace(S, cool_s=2.0), [Configuration.parse("A/0"),
                                                                   Configuration.parse("AB/0")])
