@@ -11,6 +11,7 @@ message as one line and exits with status 2. Library errors are wrapped with
     ├── InputError              a user-supplied file or value is unusable
     ├── CameraError             a camera source failed to deliver a frame
     ├── TrackingError           the tracker could not run on its input
+    ├── CalibrationError        a calibration cannot be computed from its views
     ├── DriverError             the SMA driver link
     │   ├── DriverTimeout          no answer within the timeout
     │   ├── DriverProtocolError    a malformed or unexpected reply
@@ -49,6 +50,11 @@ class CameraError(RuanvisionError):
 
 class TrackingError(RuanvisionError):
     """The tracker could not run on its input (not: a ring was not found)."""
+
+
+class CalibrationError(RuanvisionError):
+    """A calibration cannot be computed from its input: no board found, too few
+    views, views that leave most of the image uncovered, mismatched image sizes."""
 
 
 class DriverError(RuanvisionError):

@@ -1,0 +1,1 @@
+"""Tests of camera calibration (ruanvision.calibrate)."""
