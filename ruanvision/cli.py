@@ -20,6 +20,7 @@ from .errors import RuanvisionError
 COMMAND_MODULES = (
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
+    "ruanvision.commands.calibrate",
 )
 
 EXIT_USAGE = 2
