@@ -20,6 +20,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -326,3 +327,66 @@ def shared_views(cameras: Sequence[Camera], board: Board, n_views: int, rng: np.
         else:
             raise ValueError(f"no pose of {board!r} near {centre.tolist()} is seen whole by every camera")
     return out
+
+
+# -- a whole simulated calibration session on disk --------------------------------
+
+@dataclass(frozen=True)
+class SessionFiles:
+    """What :func:`write_session` wrote, for the commands that use it."""
+
+    folder: Path
+    intrinsics: dict[str, Path]  # camera -> folder of intrinsic views
+    fixture: dict[str, Path]  # camera -> fixture image
+    moving: dict[str, Path]  # camera -> folder of moving views (paired by file name)
+    check: dict[str, Path]  # camera -> folder of fresh views for the check
+    board_pose: Path  # the fixture board's pose, TOML
+    intrinsic_board: str
+    fixture_board: str
+
+
+def write_session(cameras: Sequence[Camera], folder: Path, *, intrinsic_board: str = "chessboard:9x6:10",
+                  fixture_board: str = "charuco:7x5:20:15", views: int = 15, moving: int = 6,
+                  check: int = 3, fixture_centre_mm: Sequence[float] = (0.0, 0.0, 85.0),
+                  seed: int = 0) -> SessionFiles:
+    """Render a calibration session of ``cameras`` (the truth) into ``folder`` as PNG files.
+
+    The fixture board stands centred on ``fixture_centre_mm``, facing the cameras;
+    moving and check views move it within 30 mm (35 mm in z) of there.
+    """
+    rng = np.random.default_rng(seed)
+    b_in, b_fix = Board.parse(intrinsic_board), Board.parse(fixture_board)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def save(path: Path, image: np.ndarray) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(path), image):
+            raise OSError(f"{path}: cannot write image")
+
+    intr, fix, mov, chk = {}, {}, {}, {}
+    for cam in cameras:
+        intr[cam.name] = folder / "intrinsics" / cam.name
+        poses = calibration_poses(cam, b_in, views, rng, whole_board=b_in.spec.kind == "chessboard")
+        for k, (r, t) in enumerate(poses):
+            save(intr[cam.name] / f"{k + 1:03d}.png", render_board(cam, b_in, r, t, rng=rng))
+    pose = facing_pose(cameras, b_fix, fixture_centre_mm)
+    spread = (30.0, 30.0, 35.0)
+    moving_poses = shared_views(cameras, b_fix, moving, rng, centre_mm=fixture_centre_mm, spread_mm=spread)
+    check_poses = shared_views(cameras, b_fix, check, rng, centre_mm=fixture_centre_mm, spread_mm=spread)
+    for cam in cameras:
+        fix[cam.name] = folder / "fixture" / f"{cam.name}.png"
+        mov[cam.name] = folder / "moving" / cam.name
+        chk[cam.name] = folder / "check" / cam.name
+        save(fix[cam.name], render_board(cam, b_fix, *board_in_camera(cam.rvec, cam.tvec_mm, pose), rng=rng))
+        for sub, poses_w in ((mov[cam.name], moving_poses), (chk[cam.name], check_poses)):
+            for k, p in enumerate(poses_w):
+                save(sub / f"{k + 1:03d}.png",
+                     render_board(cam, b_fix, *board_in_camera(cam.rvec, cam.tvec_mm, p), rng=rng))
+    pose_path = folder / "board-pose.toml"
+    d = pose.to_dict()
+    pose_path.write_text(
+        f"# The fixture board ({fixture_board}) in the world frame: X_world = R X_board + origin_mm,\n"
+        "# R from rotations about world x, then y, then z (degrees).\n"
+        f"origin_mm = [{', '.join(f'{v:.4f}' for v in d['origin_mm'])}]\n"
+        f"rotation_deg = [{', '.join(f'{v:.4f}' for v in d['rotation_deg'])}]\n", encoding="utf-8")
+    return SessionFiles(folder, intr, fix, mov, chk, pose_path, str(b_in.spec), str(b_fix.spec))

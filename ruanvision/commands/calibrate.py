@@ -169,6 +169,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="largest angle of a rest marker's axis from +z")
     c.set_defaults(func=run_check)
 
+    m = cs.add_parser(
+        "simulate", formatter_class=HelpFormatter,
+        help="render a whole calibration session of the simulated rig, to try the commands on",
+        description="Render what the rig's cameras would see in a calibration session (intrinsic "
+                    "views per camera, the fixture view, moving views, check views), the fixture's "
+                    "board pose, the robot's rest pose in `ruanvision track --json` form, and "
+                    "lab.toml: the rig with its cameras' calibration spoiled. Prints the commands "
+                    "that calibrate lab.toml back from the images.")
+    add_rig_argument(m)
+    m.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    m.add_argument("--views", type=int, default=15, metavar="N", help="intrinsic views per camera")
+    m.add_argument("--moving", type=int, default=6, metavar="N", help="moving views for the extrinsics")
+    m.add_argument("--check-views", type=int, default=3, metavar="N", help="fresh views for the check")
+    m.add_argument("--seed", type=int, default=0, help="seed of the poses and the sensor noise")
+    m.set_defaults(func=run_simulate)
+
 
 def _add_output_arguments(p: argparse.ArgumentParser) -> None:
     add_rig_argument(p)
@@ -274,6 +290,10 @@ def _write(args: argparse.Namespace, rig_path: Path, rig: Rig, updates: dict[str
     return str(target), lines
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def _today() -> str:
     return datetime.date.today().isoformat()
 
@@ -336,7 +356,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
                                   dist_coeffs=args.dist_coeffs, min_views=args.min_views,
                                   min_coverage=args.min_coverage)
     note = (f"ruanvision calibrate intrinsics {_today()}: RMS {result.rms_px:.3f} px, "
-            f"{result.n_used} views of {board.spec}")
+            f"{_count(result.n_used, 'view')} of {board.spec}")
     written, lines = _write(args, rig_path, rig,
                             {args.camera: {"K": result.K, "dist": result.dist}},
                             {args.camera: {"K": note}})
@@ -409,7 +429,7 @@ def run_extrinsics(args: argparse.Namespace) -> int:
     for cp in result.cameras:
         updates[cp.name] = {"rvec": cp.rvec, "tvec_mm": cp.tvec_mm}
         notes[cp.name] = {"rvec": f"ruanvision calibrate extrinsics {_today()}: RMS {cp.rms_px:.3f} px, "
-                                  f"{cp.n_views} views of {board.spec}"}
+                                  f"{_count(cp.n_views, 'view')} of {board.spec}"}
         old = cams[cp.name]
         moved[cp.name] = {"moved_mm": float(np.linalg.norm(cp.center_mm - old.center_mm)),
                           "turned_deg": rotation_angle_deg(cp.rvec, old.rvec)}
@@ -519,3 +539,51 @@ def _print_check(out: dict[str, Any]) -> None:
     for f in out["failures"]:
         print(f"warning: {f}")
     print("ok" if out["ok"] else f"{len(out['failures'])} measure(s) failed")
+
+
+# -- simulate -------------------------------------------------------------------------
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from ..calibrate.synthetic import write_session
+    from ..sim.robot import SimRobot
+
+    if args.views < 3 or args.moving < 0 or args.check_views < 1:
+        raise InputError("--views must be at least 3, --moving at least 0, --check-views at least 1")
+    rig_path = resolve_rig_path(args.rig)
+    rig = resolve_rig(args.rig)
+    cams = [Camera.from_spec(c) for c in rig.cameras]
+    try:
+        files = write_session(cams, args.out, views=args.views, moving=args.moving,
+                              check=args.check_views, seed=args.seed)
+    except OSError as exc:
+        raise InputError(f"{args.out}: cannot write the session: {exc}") from exc
+    truth = SimRobot(rig, seed=args.seed).settled_shape("0/0").truth(rig.marker_names)
+    rest = args.out / "rest.json"
+    rest.write_text(json.dumps({"markers": [dict(m, found=True) for m in truth["markers"]]}, indent=2)
+                    + "\n", encoding="utf-8")
+    # The rig as it stands before calibration: nominal lenses, cameras placed by eye.
+    spoiled: dict[str, dict[str, object]] = {}
+    for c in cams:
+        K = c.K.copy()
+        K[0, 0] = K[1, 1] = round(float(K[0, 0]) * 0.96, -1)
+        K[0, 2], K[1, 2] = c.size_px[0] / 2, c.size_px[1] / 2
+        spoiled[c.name] = {"K": K, "dist": np.zeros(5), "rvec": c.rvec + 0.01,
+                           "tvec_mm": c.tvec_mm + np.array([3.0, -2.0, 5.0])}
+    lab_text, _ = update_cameras(rig.text, str(rig_path), spoiled,
+                                 {n: {"K": "uncalibrated: nominal lens"} for n in spoiled})
+    lab = args.out / "lab.toml"
+    write_text_atomic(lab, lab_text)
+    q = args.out
+    print(f"wrote a calibration session of {rig.name} to {q} (lab.toml: its cameras uncalibrated)")
+    print("calibrate it with:")
+    for c in cams:
+        print(f"  ruanvision calibrate intrinsics --rig {lab} --camera {c.name} "
+              f"--board {files.intrinsic_board} {files.intrinsics[c.name]}")
+    images = " ".join(f"--image {n}={p}" for n, p in files.fixture.items())
+    moving = " ".join(f"--moving {n}={p}" for n, p in files.moving.items()) if args.moving else ""
+    print(f"  ruanvision calibrate extrinsics --rig {lab} --board {files.fixture_board} "
+          f"--board-pose {files.board_pose} {images} {moving}".rstrip())
+    checks = " ".join(f"--image {n}={p}" for n, p in files.check.items())
+    print(f"  ruanvision calibrate check --rig {lab} --board {files.fixture_board} {checks} "
+          f"--rest-track {rest}")
+    return 0

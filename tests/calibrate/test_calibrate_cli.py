@@ -270,3 +270,32 @@ def test_check_bad_input(capsys, stereo_files: Path, tmp_path: Path) -> None:
                                                                 "--rest-track", str(bad))
     assert "no such file" in _one_line_error(capsys, "calibrate", "check", "--rest-track",
                                              str(tmp_path / "none.json"))
+
+
+# -- simulate ---------------------------------------------------------------------------
+
+def test_simulate_writes_a_session_the_commands_accept(capsys, tmp_path: Path) -> None:
+    out = tmp_path / "session"
+    code, text, _ = _run(capsys, "calibrate", "simulate", "--out", str(out), "--views", "3",
+                         "--moving", "1", "--check-views", "1")
+    assert code == 0
+    assert len(list((out / "intrinsics" / "front").glob("*.png"))) == 3
+    assert (out / "fixture" / "side.png").is_file() and (out / "rest.json").is_file()
+    lab = load_rig(out / "lab.toml")
+    assert lab.camera("front").dist == (0.0, 0.0, 0.0, 0.0, 0.0)  # spoiled: to be calibrated
+    commands = [line.strip() for line in text.splitlines() if line.startswith("  ruanvision ")]
+    assert len(commands) == 4
+    # The printed extrinsics and check commands run as they stand (intrinsics need more views).
+    for line in commands[2:]:
+        code, _, err = _run(capsys, *line.split()[1:])
+        assert code == 0, err
+
+
+def test_the_example_board_pose_file_is_the_documented_one() -> None:
+    from ruanvision.calibrate.poses import BoardPose
+    from ruanvision.rig import calibration_dir
+
+    a = BoardPose.parse(str(calibration_dir() / "board-pose.example.toml"))
+    b = BoardPose.parse("-49.4975,-49.4975,35,90,0,45")
+    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-12)
+    np.testing.assert_allclose(a.to_world([[70.0, 50.0, 0.0]]), [[0.0, 0.0, 85.0]], atol=1e-3)
