@@ -197,7 +197,15 @@ class Board:
             self._charuco = cv2.aruco.CharucoBoard((spec.cols, spec.rows), spec.square_mm,
                                                    float(spec.marker_mm or 0.0), dictionary)
             self._charuco.setLegacyPattern(spec.legacy)
-            self._charuco_detector = cv2.aruco.CharucoDetector(self._charuco)
+            # A corner counts with one adjacent marker found (OpenCV's default wants both):
+            # at steep angles and image edges markers go missing, and the corners beside
+            # them are then refined on the image like any other.
+            charuco_params = cv2.aruco.CharucoParameters()
+            charuco_params.minMarkers = 1
+            marker_params = cv2.aruco.DetectorParameters()
+            marker_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+            self._charuco_detector = cv2.aruco.CharucoDetector(self._charuco, charuco_params,
+                                                               marker_params)
             pts = np.asarray(self._charuco.getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
         else:
             i, j = np.meshgrid(np.arange(spec.cols), np.arange(spec.rows))

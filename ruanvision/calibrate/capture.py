@@ -111,6 +111,7 @@ class CapturePolicy:
     stop_when_done: bool = True  # live: stop at the targets; video: use the whole file
     max_frames: int | None = None  # stop after this many frames (None = until the stream ends)
     message_every: int = 15  # repeat unchanged guidance at most once per this many frames
+    stop_on_interrupt: bool = False  # live: Ctrl-C ends the capture and keeps the views so far
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +139,17 @@ def select_views(source: FrameSource, board: Board, size_px: tuple[int, int],
     p = policy if policy is not None else CapturePolicy()
     say = on_message if on_message is not None else (lambda _m: None)
     kept: list[CapturedView] = []
+    try:
+        _select(source, board, size_px, p, say, kept)
+    except KeyboardInterrupt:
+        if not p.stop_on_interrupt:
+            raise
+        say(f"stopped by the operator with {len(kept)} views")
+    return kept
+
+
+def _select(source: FrameSource, board: Board, size_px: tuple[int, int], p: CapturePolicy,
+            say: Callable[[str], None], kept: list[CapturedView]) -> None:
     coverage = Coverage.of([], size_px)
     diagonal = math.hypot(*size_px)
     previous: F64 | None = None
@@ -187,7 +199,6 @@ def select_views(source: FrameSource, board: Board, size_px: tuple[int, int],
             guide(f"nothing new here: {coverage.guidance()}")
         else:
             guide("nothing new here: tilt the board 20-45 degrees another way, or move it closer")
-    return kept
 
 
 def _frames(source: FrameSource, max_frames: int | None) -> Iterator[tuple[str, np.ndarray]]:

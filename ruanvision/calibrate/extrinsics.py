@@ -36,6 +36,8 @@ from .poses import BoardPose, board_in_world, camera_from_board_view
 
 #: Huber loss scale: residuals beyond this many pixels count linearly (a few bad corners).
 HUBER_PX = 1.0
+#: Above this RMS the views disagree: a camera moved during the session, or the board bent.
+DISAGREE_PX = 1.0
 View = Mapping[str, Detection]
 
 
@@ -211,9 +213,17 @@ def calibrate_extrinsics(cameras: Sequence[Camera], board: Board, fixture: View,
             name=name, rvec=x[6 * ci:6 * ci + 3].copy(), tvec_mm=x[6 * ci + 3:6 * ci + 6].copy(),
             fixture_px=float(np.sqrt(err2[fix].mean())) if fix.any() else math.nan,
             rms_px=float(np.sqrt(err2[mine].mean())), n_views=n_views))
+    rms = float(np.sqrt(err2.mean()))
+    for c in out:
+        if joint and c.fixture_px > DISAGREE_PX:
+            warnings.append(f"{c.name}: the fixture view reprojects at {c.fixture_px:.2f} px after the "
+                            "joint fit: the camera moved between the fixture and the moving views, or "
+                            "the fixture's pose is off")
+    if rms > DISAGREE_PX:
+        warnings.append(f"the views disagree: RMS {rms:.2f} px over the fixture and moving views; a "
+                        "camera may have moved during the session, or the board bent")
     return Extrinsics(board=str(board.spec), board_pose=board_pose, cameras=tuple(out),
-                      n_moving=len(joint), rms_px=float(np.sqrt(err2.mean())),
-                      warnings=tuple(warnings))
+                      n_moving=len(joint), rms_px=rms, warnings=tuple(warnings))
 
 
 @dataclass(frozen=True, eq=False)

@@ -96,7 +96,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="with --video: look at every Nth frame")
     src.add_argument("--live", type=int, metavar="INDEX",
                      help="a live camera (cv2.VideoCapture index): views are captured with guidance "
-                          "until the targets are met")
+                          "until the targets are met; Ctrl-C stops early and calibrates from the "
+                          "views so far")
     src.add_argument("--max-frames", type=int, default=None, metavar="N",
                      help="with --video/--live: stop after N frames (default: no limit)")
     src.add_argument("--still-px", type=float, default=CapturePolicy.still_px, metavar="PX",
@@ -317,6 +318,9 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         raise InputError(f"--min-views must be at least 3, got {args.min_views!r}")
     if not 0.0 <= args.min_coverage <= 1.0:
         raise InputError(f"--min-coverage must be between 0 and 1, got {args.min_coverage!r}")
+    for flag, value in (("--max-frames", args.max_frames), ("--target-views", args.target_views)):
+        if value is not None and value < 1:
+            raise InputError(f"{flag} must be at least 1, got {value!r}")
     rig_path = resolve_rig_path(args.rig)
     rig = resolve_rig(args.rig)
     spec = rig.camera(args.camera)
@@ -340,10 +344,13 @@ def run_intrinsics(args: argparse.Namespace) -> int:
             source = VideoFileSource(args.video, args.every)
         else:
             source = LiveCameraSource(args.live, spec.size_px)
+        live = args.live is not None
         policy = CapturePolicy(
-            min_views=max(args.target_views, args.min_views), min_coverage=max(args.min_coverage, 0.0),
-            still_px=args.still_px, stop_when_done=args.live is not None,
-            max_frames=args.max_frames)
+            min_views=max(args.target_views, args.min_views),
+            # Capture aims above the calibration's own minimum, so a few rejections don't sink it.
+            min_coverage=max(args.min_coverage, CapturePolicy.min_coverage),
+            still_px=args.still_px, stop_when_done=live, max_frames=args.max_frames,
+            stop_on_interrupt=live)
         try:
             kept = select_views(source, board, spec.size_px, policy,
                                 on_message=lambda m: print(f"{args.camera}: {m}", file=log, flush=True))

@@ -125,3 +125,27 @@ def test_video_and_camera_errors(tmp_path: Path) -> None:
         VideoFileSource(junk, every=0)
     with pytest.raises(CameraError, match="camera 97: cannot open it"):
         LiveCameraSource(97)
+
+
+class InterruptedSource(FakeSource):
+    """The operator presses Ctrl-C after ``after`` frames."""
+
+    def __init__(self, frames: list[np.ndarray], after: int) -> None:
+        super().__init__(frames)
+        self.after = after
+
+    def read(self) -> tuple[str, np.ndarray] | None:
+        if self.index >= self.after:
+            raise KeyboardInterrupt
+        return super().read()
+
+
+def test_ctrl_c_ends_a_live_capture_with_the_views_so_far(session) -> None:
+    board, frames = session
+    messages: list[str] = []
+    kept = select_views(InterruptedSource(frames, 6), board, SMALL,
+                        CapturePolicy(stop_on_interrupt=True), messages.append)
+    assert len(kept) == 3
+    assert messages[-1] == "stopped by the operator with 3 views"
+    with pytest.raises(KeyboardInterrupt):
+        select_views(InterruptedSource(frames, 6), board, SMALL, CapturePolicy())

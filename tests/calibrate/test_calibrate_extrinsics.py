@@ -231,3 +231,17 @@ def test_unknown_camera_name(stereo_scene) -> None:
     s = stereo_scene
     with pytest.raises(CalibrationError, match=r"no camera named 'top' \(cameras: front, side\)"):
         calibrate_extrinsics(s.cameras, s.board, {"top": s.fixture["front"]}, s.fixture_pose)
+
+
+def test_a_camera_that_moved_mid_session_is_reported(stereo_scene) -> None:
+    s = stereo_scene
+    # The side camera's later views 6 px lower: it was knocked after the fixture view. (A
+    # sideways shift would not show: for these orthogonal cameras it is the front one's depth.)
+    down = np.array([0.0, 6.0])
+    moved = [dict(v, side=Detection(v["side"].source, v["side"].size_px, v["side"].points_px + down))
+             for v in s.moving]
+    res = calibrate_extrinsics(s.cameras, s.board, s.fixture, s.fixture_pose, moved)
+    assert any(w.startswith("side: the fixture view reprojects at ") for w in res.warnings)
+    assert res.camera("side").fixture_px > 2 * res.camera("front").fixture_px
+    quiet = calibrate_extrinsics(s.cameras, s.board, s.fixture, s.fixture_pose, s.moving)
+    assert quiet.warnings == ()
