@@ -27,7 +27,7 @@ from ..errors import InputError
 from ..geometry.camera import Camera, reprojection_px, triangulate
 from ..rig import Rig
 from .boards import Board, Detection
-from .poses import BoardPose
+from .poses import BoardPose, three_numbers
 
 #: Rest-pose drift thresholds. The tracker places a ring to about 0.3 mm and its
 #: axis to about 0.5 degree, and the silicone body hangs within about a millimetre
@@ -207,17 +207,10 @@ def rest_from_track(rig: Rig, data: object, where: str = "<track>") -> tuple[F64
         if not entry.get("found", False):
             continue
         k = names.index(name)
-        pos[k] = _triple(entry.get("position_mm"), f"{where}: markers[{i}].position_mm")
+        pos[k] = three_numbers(entry.get("position_mm"), f"{where}: markers[{i}].position_mm")
         if entry.get("axis") is not None:
-            axes[k] = _triple(entry["axis"], f"{where}: markers[{i}].axis")
+            axes[k] = three_numbers(entry["axis"], f"{where}: markers[{i}].axis")
     return pos, axes
-
-
-def _triple(value: object, where: str) -> F64:
-    if (not isinstance(value, list) or len(value) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-        raise InputError(f"{where}: expected 3 numbers, got {value!r}")
-    return np.asarray(value, dtype=np.float64)
 
 
 # -- triangulated board views --------------------------------------------------------

@@ -159,12 +159,16 @@ class BoardPose:
 def _vector(data: dict[str, Any], key: str, where: str) -> F64:
     if key not in data:
         raise InputError(f"{where}: {key}: missing")
-    v = data[key]
-    if (not isinstance(v, list) or len(v) != 3
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-            or not all(math.isfinite(x) for x in v)):
-        raise InputError(f"{where}: {key}: expected 3 numbers, got {v!r}")
-    return np.asarray(v, dtype=np.float64)
+    return three_numbers(data[key], f"{where}: {key}")
+
+
+def three_numbers(value: object, where: str) -> F64:
+    """(3,) float64 from a parsed TOML/JSON value, or InputError naming ``where``."""
+    if (not isinstance(value, list) or len(value) != 3
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+            or not all(math.isfinite(x) for x in value)):
+        raise InputError(f"{where}: expected 3 numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float64)
 
 
 # -- rigid transforms (rvec, tvec as OpenCV has them) -----------------------------

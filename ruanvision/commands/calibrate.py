@@ -38,7 +38,13 @@ from ..calibrate.check import (
     rest_from_track,
 )
 from ..calibrate.extrinsics import calibrate_extrinsics
-from ..calibrate.intrinsics import DEFAULT_MIN_COVERAGE, DEFAULT_MIN_VIEWS, DIST_MODELS, calibrate_intrinsics
+from ..calibrate.intrinsics import (
+    DEFAULT_MIN_COVERAGE,
+    DEFAULT_MIN_VIEWS,
+    DIST_MODELS,
+    Intrinsics,
+    calibrate_intrinsics,
+)
 from ..calibrate.poses import BoardPose, rotation_angle_deg
 from ..calibrate.rigfile import changed_lines, is_shipped, update_cameras, write_text_atomic
 from ..errors import CalibrationError, InputError
@@ -388,7 +394,7 @@ def _save_views(folder: Path, frames: Sequence[tuple[str, np.ndarray]]) -> None:
             raise InputError(f"{path}: cannot write image")
 
 
-def _print_intrinsics(r: Any) -> None:
+def _print_intrinsics(r: Intrinsics) -> None:
     K, std = r.K, r.std_px
     print(f"{r.camera}: {r.n_used} of {len(r.views)} views used, RMS {r.rms_px:.3f} px, "
           f"coverage {100 * r.coverage:.0f} % ({r.board})")

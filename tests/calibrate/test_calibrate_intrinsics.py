@@ -30,7 +30,8 @@ def _lens_error_px(K: np.ndarray, dist: np.ndarray) -> float:
     fitted models send the same rays, after removing their mean: a uniform shift is a
     principal point error (bounded apart), which a pose absorbs as a small rotation."""
     w, h = SIZE
-    grid = np.stack(np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 9)), axis=2).reshape(-1, 1, 2)
+    grid = np.stack(np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 9)), axis=2)
+    grid = grid.reshape(-1, 1, 2)
     rays = cv2.undistortPoints(grid, np.asarray(TRUE_K), np.asarray(TRUE_DIST))
     pts = np.concatenate([rays.reshape(-1, 2), np.ones((len(grid), 1))], axis=1)
     px, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, dist)
