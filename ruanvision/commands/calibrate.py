@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .. import cli
 from ..calibrate.boards import Board, Detection
 from ..calibrate.capture import (
     CapturePolicy,
@@ -66,8 +67,8 @@ _POSE_HELP = ("the fixture board's pose in the world frame: X,Y,Z,RX,RY,RZ (orig
               "upright, centred 85 mm below the base, facing -x+y")
 
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Shows defaults, except where there is none to show (None, False) or the help says it."""
+class HelpFormatter(cli.HelpFormatter):
+    """The CLI's, but without "(default: None)" where there is none to show or the help says it."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
