@@ -115,10 +115,7 @@ def calibrate_intrinsics(detections: Sequence[Detection], board: Board, size_px:
         raise ValueError(f"min_views must be at least 3, got {min_views!r}")
     size = (int(size_px[0]), int(size_px[1]))
     for d in detections:
-        if d.size_px != size:
-            raise CalibrationError(
-                f"{camera}: {d.source} is {d.size_px[0]}x{d.size_px[1]} pixels but the camera's "
-                f"size_px is {size[0]}x{size[1]}: capture every view at the camera's resolution")
+        check_view_size(camera, d.source, d.size_px, size)
     reports: list[ViewReport] = []
     usable: list[int] = []
     for i, d in enumerate(detections):
@@ -175,6 +172,15 @@ def calibrate_intrinsics(detections: Sequence[Detection], board: Board, size_px:
         dist=_model_coefficients(dist, dist_coeffs),
         rms_px=float(fit["rms"]), std_px=std, coverage=coverage.fraction, views=tuple(reports),
         poses=tuple(zip(fit["rvecs"], fit["tvecs"], strict=True)), warnings=tuple(warnings))
+
+
+def check_view_size(camera: str, source: str, size_px: tuple[int, int],
+                    expected_px: tuple[int, int]) -> None:
+    """CalibrationError unless a view of ``camera`` has the camera's (width, height)."""
+    if tuple(size_px) != tuple(expected_px):
+        raise CalibrationError(
+            f"{camera}: {source} is {size_px[0]}x{size_px[1]} pixels but the camera's size_px is "
+            f"{expected_px[0]}x{expected_px[1]}: capture every view at the camera's resolution")
 
 
 def _model_coefficients(dist: F64, n: int) -> F64:

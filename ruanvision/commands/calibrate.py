@@ -45,10 +45,11 @@ from ..calibrate.intrinsics import (
     DIST_MODELS,
     Intrinsics,
     calibrate_intrinsics,
+    check_view_size,
 )
 from ..calibrate.poses import BoardPose, rotation_angle_deg
 from ..calibrate.rigfile import changed_lines, is_shipped, update_cameras, write_text_atomic
-from ..errors import CalibrationError, InputError
+from ..errors import InputError
 from ..geometry.camera import Camera
 from ..rig import Rig, resolve_rig, resolve_rig_path
 from . import add_rig_argument
@@ -338,12 +339,8 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         files = [f for p in args.images for f in _image_files(Path(p))]
         images = [read_image(f) for f in files]
         for f, img in zip(files, images, strict=True):
-            h, w = img.shape[:2]
-            if (w, h) != spec.size_px:
-                # Before any detection: the same words calibrate_intrinsics would use.
-                raise CalibrationError(
-                    f"{args.camera}: {f} is {w}x{h} pixels but the camera's size_px is "
-                    f"{spec.size_px[0]}x{spec.size_px[1]}: capture every view at the camera's resolution")
+            # Before any detection, which is the slow part.
+            check_view_size(args.camera, str(f), (img.shape[1], img.shape[0]), spec.size_px)
         detections = [board.detect(img, str(f)) for f, img in zip(files, images, strict=True)]
     else:
         source: FrameSource
@@ -381,6 +378,9 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         return 0
     _print_intrinsics(result)
     _emit_written(written, f"K and dist of cameras.{args.camera}", lines)
+    if written is not None:
+        print(f"next: `ruanvision calibrate extrinsics --rig {written} ...`: the camera's pose "
+              "(rvec, tvec_mm) was measured through its old intrinsics")
     return 0
 
 
