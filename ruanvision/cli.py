@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
     "ruanvision.commands.driver",
+    "ruanvision.commands.calibrate",
 )
 
 EXIT_USAGE = 2
