@@ -55,12 +55,14 @@ class _Det:
 class TruthTracker:
     """Reports the simulated truth of the frame last grabbed from ``source`` (plus noise)."""
 
-    def __init__(self, source: RecordingSource, rig, noise_mm: float = 0.02, fail_names=()):
+    def __init__(self, source: RecordingSource, rig, noise_mm: float = 0.02, fail_names=(),
+                 bias_mm=(0.0, 0.0, 0.0)):
         self.source = source
         self.rig = rig
         self.rng = np.random.default_rng(0)
         self.noise_mm = noise_mm
         self.fail_names = set(fail_names)
+        self.bias_mm = np.asarray(bias_mm, dtype=float)  # a calibration that has drifted
         self.calls = 0
         self.raise_at: int | None = None
         self.exc: BaseException | None = None
@@ -75,7 +77,7 @@ class TruthTracker:
             if m["name"] in self.fail_names:
                 markers.append({"name": m["name"], "found": False, "reason": "not seen by camera side"})
                 continue
-            p = np.asarray(m["position_mm"]) + self.rng.normal(0, self.noise_mm, 3)
+            p = np.asarray(m["position_mm"]) + self.bias_mm + self.rng.normal(0, self.noise_mm, 3)
             markers.append({**m, "found": True, "position_mm": p.tolist(), "reprojection_px": 0.2})
         dets = {name: (_Det("seg1", np.array([[0, 0], [10, 0], [10, 5], [0, 5]], float)),)
                 for name in images}

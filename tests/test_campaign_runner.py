@@ -138,3 +138,23 @@ def test_the_campaign_runs_through_the_real_driver_on_a_pty(tmp_path, sim_rig):
     assert result.measured == [0, 1] and result.failed == []
     assert CONFIGS[1].mask in seen_masks and CONFIGS[2].mask in seen_masks
     assert robot.mask == 0  # closed: everything off
+
+
+def test_the_campaign_starts_by_checking_the_rest_pose(tmp_path, sim_rig):
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[:1])
+    hw, *_ = make_hardware(sim_rig)
+    camp = session.create(tmp_path / "ok", sim_rig, plan, hw.description)
+    warnings: list[str] = []
+    session.run(camp, hw, warn=warnings.append)
+    check = next(e for e in read_journal(tmp_path / "ok" / "journal.jsonl").events
+                 if e["kind"] == "rest_check")
+    assert check["check"]["status"] == "ok" and check["check"]["max_error_mm"] < 0.5
+    assert warnings == []
+    # the same rig seen through a calibration that moved 3 mm: warned, journalled, measured anyway
+    hw, *_ = make_hardware(sim_rig, bias_mm=(3.0, 0.0, 0.0))
+    camp = session.create(tmp_path / "drift", sim_rig, plan, hw.description)
+    result = session.run(camp, hw, warn=warnings.append)
+    assert result.measured == [0]
+    assert len(warnings) == 1 and "drift" in warnings[0].lower()
+    events = read_journal(tmp_path / "drift" / "journal.jsonl").events
+    assert next(e for e in events if e["kind"] == "rest_check")["check"]["status"] == "drifted"

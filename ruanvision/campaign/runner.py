@@ -154,6 +154,25 @@ class Runner:
     def _report(self, step: Step, phase: str, _until: float | None = None) -> None:
         self.progress(step, phase, self.eta_s(step))
 
+    # -- the calibration check ---------------------------------------------
+    def check_rest(self) -> dict[str, Any]:
+        """Measure the rest pose (springs off) and compare it with the rig's geometry.
+
+        A drifted calibration, or a robot moved on its mount, shows as markers away
+        from where the rig puts them at rest. Returns the check as a journal-ready dict.
+        """
+        from ..calibrate.check import check_rest_pose
+
+        self._safe_off()
+        frames = [self._grab_and_track(k) for k in range(self.settings.frames)]
+        names = self.rig.marker_names
+        summary = measure.summarize(names, [rec["markers"] for _, rec in frames])
+        nan3 = [math.nan] * 3
+        pos = np.array([summary[n].get("position_mm", nan3) for n in names], dtype=float)
+        ax = np.array([summary[n].get("axis", nan3) for n in names], dtype=float)
+        check = check_rest_pose(self.rig, pos, ax)
+        return measure.clean(check.to_dict())
+
     # -- one step -----------------------------------------------------------
     def measure(self, step: Step) -> tuple[dict[str, Any], list[dict[str, bytes]], Any]:
         """Measure ``step`` (with its retries); the springs are off when this returns."""

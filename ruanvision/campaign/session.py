@@ -134,10 +134,12 @@ def rebuild_outputs(campaign: Campaign, contents: JournalContents) -> RecordingW
 
 
 def run(campaign: Campaign, hardware: Hardware, *, progress: Progress | None = None,
-        resumed: JournalContents | None = None,
-        before: Callable[[Runner], None] | None = None) -> RunResult:
+        resumed: JournalContents | None = None, check_rest: bool = True,
+        warn: Callable[[str], None] | None = None) -> RunResult:
     """Run (or continue) ``campaign`` on ``hardware`` until every step is committed.
 
+    It starts (and every resumption starts) by measuring the rest pose against the
+    rig's geometry: a drifted calibration is warned about (``warn``) and journalled.
     Ctrl-C, SIGTERM and errors leave the springs off, the journal consistent and the
     recording closed; the interruption is written to the journal.
     """
@@ -152,8 +154,13 @@ def run(campaign: Campaign, hardware: Hardware, *, progress: Progress | None = N
                     tracker=hardware.tracker, clock=hardware.clock, journal=journal, writer=writer,
                     folder=folder, progress=progress)
     try:
-        if before is not None:
-            before(runner)
+        if check_rest and len(contents.done) < len(campaign.plan):
+            rest = runner.check_rest()
+            journal.event("rest_check", detail=rest.get("warning") or rest["status"], check=rest)
+            writer.log_text(f"rest check: {rest.get('warning') or rest['status']}",
+                            level="WARN" if rest["status"] != "ok" else "INFO")
+            if rest["status"] != "ok" and warn is not None:
+                warn(rest.get("warning") or f"rest pose {rest['status']}")
         result = runner.run(contents.done)
     except BaseException as exc:
         reason = ("interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt)

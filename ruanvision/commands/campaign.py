@@ -65,6 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = p.add_argument_group("running")
     r.add_argument("--dry-run", action="store_true", help="print the plan and its duration, run nothing")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-rest-check", action="store_true",
+                   help="skip the check of the rest pose against the rig's geometry at the start")
     r.add_argument("--json", action="store_true", help="print the final summary as JSON")
     p.set_defaults(func=run_campaign, parser=p)
 
@@ -226,7 +228,10 @@ def run_campaign(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_term)
     t0 = time.monotonic()
     try:
-        result = session.run(camp, hardware, progress=Progress(bar), resumed=resumed)
+        result = session.run(camp, hardware, progress=Progress(bar), resumed=resumed,
+                             check_rest=not args.no_rest_check,
+                             warn=lambda text: bar.bar.write(f"ruanvision: warning: {text}",
+                                                             file=sys.stderr))
     except (KeyboardInterrupt, Terminated) as exc:
         bar.close()
         print(f"ruanvision: campaign stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
