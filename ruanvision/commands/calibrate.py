@@ -68,14 +68,7 @@ _POSE_HELP = ("the fixture board's pose in the world frame: X,Y,Z,RX,RY,RZ (orig
               "upright, centred 85 mm below the base, facing -x+y")
 
 
-class HelpFormatter(cli.HelpFormatter):
-    """The CLI's, but without "(default: None)" where there is none to show or the help says it."""
-
-    def _get_help_string(self, action: argparse.Action) -> str | None:
-        text = action.help or ""
-        if action.default is None or action.default is False or action.default == [] or "default" in text:
-            return text
-        return super()._get_help_string(action)
+HelpFormatter = cli.HelpFormatter
 
 
 def register(sub: argparse._SubParsersAction) -> None:
