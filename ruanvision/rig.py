@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RigFileError
-from .settings import CampaignSettings, SimSettings
+from .settings import CampaignSettings, ModelSettings, SimSettings
 from .tables import TableReader, load_section
 
 DEFAULT_RIG_NAME = "ruan-sim.toml"
@@ -91,6 +91,7 @@ class Rig:
     driver: DriverSpec
     sim: SimSettings = field(default_factory=SimSettings)
     campaign: CampaignSettings = field(default_factory=CampaignSettings)
+    model: ModelSettings = field(default_factory=ModelSettings)
     source: str = "<memory>"  # the file it was read from, for messages
     text: str = ""  # the file's text, copied into campaign journals
 
@@ -151,9 +152,11 @@ def rig_from_dict(data: dict[str, Any], where: str = "<rig>", text: str = "") ->
     campaign = load_section(CampaignSettings, top.sub("campaign", required=False))
     if campaign.order not in ("listed", "shuffled"):
         top.fail("campaign.order", f"expected 'listed' or 'shuffled', got {campaign.order!r}")
+    model = load_section(ModelSettings, top.sub("model", required=False))
+    _check_model(top, model, robot)
     top.finish()
     return Rig(name=name, robot=robot, markers=markers, cameras=cameras, driver=driver,
-               sim=sim, campaign=campaign, source=where, text=text)
+               sim=sim, campaign=campaign, model=model, source=where, text=text)
 
 
 def _robot(r: TableReader) -> RobotSpec:
@@ -225,16 +228,36 @@ def _driver(d: TableReader) -> DriverSpec:
     return DriverSpec(port, baud)
 
 
-def _check_sim(top: TableReader, sim: SimSettings, robot: RobotSpec) -> None:
-    for key in ("spring_bend_deg", "spring_shortening_mm"):
-        rows = getattr(sim, key)
+def _check_spring_rows(top: TableReader, table: str, section: object, keys: tuple[str, ...],
+                       robot: RobotSpec) -> None:
+    for key in keys:
+        rows = getattr(section, key)
         if rows is None:
             continue
         if len(rows) != robot.n_segments or any(len(r) != 3 for r in rows):
-            top.fail(f"sim.{key}",
+            top.fail(f"{table}.{key}",
                      f"expected {robot.n_segments} rows (one per segment) of 3 numbers")
+
+
+def _check_sim(top: TableReader, sim: SimSettings, robot: RobotSpec) -> None:
+    _check_spring_rows(top, "sim", sim, ("spring_bend_deg", "spring_shortening_mm"), robot)
     if math.fsum(v * v for v in sim.render.light_dir) < 1e-12:
         top.fail("sim.render.light_dir", "must not be the zero vector")
+
+
+def _check_model(top: TableReader, model: ModelSettings, robot: RobotSpec) -> None:
+    _check_spring_rows(top, "model", model, ("spring_bend_deg", "spring_shortening_mm",
+                                             "spring_direction_offset_deg"), robot)
+    if model.spring_shortening_mm is None:
+        return
+    for k, (row, rest) in enumerate(zip(model.spring_shortening_mm, robot.segment_lengths_mm,
+                                        strict=True)):
+        # Two springs at once is the most a segment shortens: it must keep a positive length.
+        worst = sum(sorted(row)[-2:])
+        if worst >= rest:
+            top.fail("model.spring_shortening_mm",
+                     f"segment {k + 1}: two springs would shorten it by {worst:g} mm, "
+                     f"its whole length ({rest:g} mm)")
 
 
 # -- where rigs live -------------------------------------------------------

@@ -103,3 +103,30 @@ class CampaignSettings:
         50.0, "how much faster than real time the simulated rig runs (default of --speed)",
         positive=True)
     jpeg_quality: int = setting(92, "JPEG quality of the frames kept", minimum=50, maximum=100)
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """``[model]``: the nominal PCC model that ``ruanvision predict`` predicts the workspace from.
+
+    Each fully contracted spring bends its segment toward the spring (a uniform
+    curvature ``bend / rest length``) and shortens it; two springs together add
+    their bends as vectors, scaled by ``pair_gain``, and their shortenings. Per-spring
+    arrays have one row per segment (base first) of three values (springs A, B, C);
+    left out, the built-in nominal rows are used: equal springs that bend segment 1
+    by 20 degrees and every later segment by 35 (the largest tilts the paper measured),
+    no shortening (the textbook inextensible backbone) and no direction offset.
+    """
+
+    spring_bend_deg: tuple[tuple[float, ...], ...] | None = setting(
+        None, "bend each fully contracted spring gives its segment, curvature = bend / rest length "
+              "(built in: 20 for every spring of segment 1, 35 beyond)",
+        minimum=0.0, maximum=180.0)
+    spring_shortening_mm: tuple[tuple[float, ...], ...] | None = setting(
+        None, "axial shortening of the segment from each fully contracted spring, negative: lengthening "
+              "(built in: 0)")
+    spring_direction_offset_deg: tuple[tuple[float, ...], ...] | None = setting(
+        None, "turn of each spring's bending direction from its angle in [robot], about +z (built in: 0)",
+        minimum=-60.0, maximum=60.0)
+    pair_gain: float = setting(
+        1.0, "bend of two springs together relative to the vector sum of each alone", positive=True)

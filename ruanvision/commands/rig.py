@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ..rig import resolve_rig, resolve_rig_path
-from ..settings import CampaignSettings, SimSettings
+from ..settings import CampaignSettings, ModelSettings, SimSettings
 from ..tables import describe_section
 from . import add_rig_argument
 
@@ -48,7 +48,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_keys(args: argparse.Namespace) -> int:
-    for cls, table in ((SimSettings, "sim"), (CampaignSettings, "campaign")):
+    for cls, table in ((SimSettings, "sim"), (CampaignSettings, "campaign"), (ModelSettings, "model")):
         for line in describe_section(cls, table):
             print(line)
     return 0
