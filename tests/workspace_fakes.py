@@ -1,0 +1,77 @@
+"""Fast simulated campaigns for the prediction and report tests.
+
+The real campaign runner, journal and dataset, on the simulated robot; only the
+cameras are stand-ins: they deliver blank frames stamped with the simulated
+truth, which the truth tracker reads (with its 0.02 mm noise). A full 49-
+configuration sweep takes a few seconds instead of minutes of rendering.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from campaign_fakes import FakeDriver, TruthTracker
+
+from ruanvision import dataset as ds
+from ruanvision.campaign import session
+from ruanvision.campaign.plan import build_plan
+from ruanvision.configs import Configuration, all_configurations
+from ruanvision.hardware.cameras import Frames
+from ruanvision.sim.clock import SimClock
+from ruanvision.sim.robot import SimRobot
+
+
+class BlankCameraSource:
+    """A camera source that does not render: tiny black frames carrying the simulated truth."""
+
+    def __init__(self, rig, robot, clock):
+        self.rig, self.robot, self.clock = rig, robot, clock
+        self.names = rig.camera_names
+        self.last: Frames | None = None
+        self._image = np.zeros((8, 8, 3), np.uint8)
+
+    def grab(self) -> Frames:
+        t = self.clock.now()
+        shape = self.robot.shape(t)
+        self.last = Frames({n: self._image for n in self.names}, t, time.time(),
+                           truth=shape.truth(self.rig.marker_names))
+        return self.last
+
+    def close(self) -> None:
+        pass
+
+
+def run_fast_campaign(folder: Path, rig, codes=None, repeats: int = 1, write_dataset: bool = True) -> Path:
+    """A real campaign folder (journal, dataset.csv) on the simulated robot of ``rig``."""
+    n = rig.robot.n_segments
+    configs = ([Configuration.parse(c, n) for c in codes] if codes is not None
+               else list(all_configurations(n)))
+    clock = SimClock(5000.0)
+    robot = SimRobot(rig)
+    source = BlankCameraSource(rig, robot, clock)
+    hw = session.Hardware(driver=FakeDriver(robot, clock), cameras=source,
+                          tracker=TruthTracker(source, rig), clock=clock, description={},
+                          close=lambda: None)
+    plan = build_plan(n, rig.campaign, configs, repeats=repeats)
+    session.run(session.create(folder, rig, plan, {}), hw)
+    if write_dataset:
+        ds.write(ds.build_from_folder(folder), folder)
+    return folder
+
+
+def pure_pcc_rig(rig, **sim_changes):
+    """The simulated rig without gravity, scatter or play: the robot then obeys PCC exactly."""
+    sim = dataclasses.replace(rig.sim, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_strength=0.0,
+                              scatter_bend_deg=0.0, hysteresis_bend_deg=0.0, **sim_changes)
+    return dataclasses.replace(rig, sim=sim)
+
+
+def truth(rig, codes):
+    """The simulated robot's settled marker positions (C, M, 3) and axes (C, M, 3)."""
+    robot = SimRobot(rig)
+    shapes = [robot.settled_shape(c) for c in codes]
+    return (np.array([s.marker_positions_mm for s in shapes]),
+            np.array([s.marker_axes for s in shapes]))
