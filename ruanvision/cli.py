@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "ruanvision.commands.campaign",
     "ruanvision.commands.dataset",
     "ruanvision.commands.predict",
+    "ruanvision.commands.report",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
 )

@@ -31,16 +31,16 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from ._types import F64
+from ._types import F64, Mask
 from .campaign.journal import JOURNAL_NAME
-from .configs import Configuration, spring_names
+from .configs import Configuration
 from .errors import ConfigurationError, DatasetError
 from .rig import Rig, parse_rig
 
@@ -58,6 +58,11 @@ def position_columns(marker: str) -> list[str]:
 
 def axis_columns(marker: str) -> list[str]:
     return [f"{marker}_axis_{a}" for a in AXES]
+
+
+def known(values: F64) -> Mask:
+    """(..., 3) -> (...) bool: every coordinate is finite (the position or axis is known)."""
+    return np.asarray(np.isfinite(values).all(axis=-1), dtype=bool)
 
 
 def meta_path(csv_path: Path) -> Path:
@@ -103,27 +108,19 @@ class Poses:
     has_axes: bool = False  # the table had axis columns
     notes: tuple[str, ...] = ()  # things the reader had to decide, for the report
     meta: Mapping[str, Any] | None = None  # a prediction's provenance (META_SUFFIX file)
-    springs: tuple[str, ...] = field(default=())  # spring names, for the spring columns
 
     @property
-    def n_configs(self) -> int:
-        return len(self.configs)
+    def n_segments(self) -> int:
+        return len(self.configs[0].split("/"))
 
-    def valid(self) -> np.ndarray:
+    def valid(self) -> Mask:
         """(C, M) bool: the position is known."""
-        return np.isfinite(self.positions_mm).all(axis=2)
+        return known(self.positions_mm)
 
     def predicted_configs(self) -> tuple[str, ...]:
         """Configurations with at least one known marker position."""
-        ok = self.valid().any(axis=1)
+        ok = np.asarray(self.valid().any(axis=1), dtype=bool)
         return tuple(c for c, v in zip(self.configs, ok, strict=True) if v)
-
-    def select(self, codes: Sequence[str]) -> Poses:
-        """The rows of ``codes``, in that order (each must be present)."""
-        index = {c: i for i, c in enumerate(self.configs)}
-        rows = [index[c] for c in codes]
-        return replace(self, configs=tuple(codes), positions_mm=self.positions_mm[rows],
-                       axes=self.axes[rows], status=tuple(self.status[i] for i in rows))
 
 
 # -- reading ----------------------------------------------------------------
@@ -245,7 +242,7 @@ def poses_from_frame(df: pd.DataFrame, rig: Rig, where: str, lines: Sequence[int
     if not description:
         description = "measured dataset" if f"{names[0]}_n" in df.columns else "prediction table"
     return Poses(where, description, tuple(codes), tuple(names), P, A, status, has_axes,
-                 tuple(notes), meta, spring_names(n))
+                 tuple(notes), meta)
 
 
 def _read_meta(path: Path) -> dict[str, Any] | None:

@@ -35,7 +35,7 @@ from ._types import F64
 from .configs import Configuration, all_configurations, spring_names
 from .errors import DatasetError
 from .geometry.pcc import DEFAULT_MIN_BEND_DEG, PccRobot, arc_local, direction_deg, fit_arcs, tilt_deg
-from .poses import Poses, axis_columns, json_safe, load_poses, meta_path, position_columns
+from .poses import Poses, axis_columns, json_safe, known, load_poses, meta_path, position_columns
 from .rig import Rig
 
 #: Built-in nominal bend (deg) of every spring: segment 1, then every later segment.
@@ -352,15 +352,15 @@ def fit_model(rig: Rig, measured: Poses, start: PccModel | None = None, *,
     if axis_weight_mm < 0:
         raise DatasetError(f"the axis weight must not be negative, got {axis_weight_mm!r}")
     n = rig.robot.n_segments
-    usable = measured.valid().any(axis=1)
+    usable = np.asarray(measured.valid().any(axis=1), dtype=bool)
     codes = [c for c, ok in zip(measured.configs, usable, strict=True) if ok]
     if not codes:
         raise DatasetError(f"{measured.source}: no configuration has a measured marker position")
     rows = [measured.configs.index(c) for c in codes]
     P = measured.positions_mm[rows]
     U = measured.axes[rows]
-    have_p = np.isfinite(P).all(axis=2)
-    have_u = np.isfinite(U).all(axis=2) & have_p & (axis_weight_mm > 0)
+    have_p = known(P)
+    have_u = known(U) & have_p & (axis_weight_mm > 0)
     X = springs_matrix(codes, n)
     robot = PccRobot.from_rig(rig)
 
