@@ -368,6 +368,8 @@ def fit_model(rig: Rig, measured: Poses, start: PccModel | None = None, *,
     p0 = start.parameters()
     heated = X.any(axis=0).ravel()  # (n*3,) each spring ever on
     free = np.concatenate([heated, heated, heated, [bool((X.sum(axis=2) >= 2).any())]])
+    if not free.any():
+        raise DatasetError(f"{measured.source}: nothing to fit: no measured configuration heats a spring")
     rest = np.repeat(np.asarray(start.rest_lengths_mm), 3)
     lower = np.concatenate([np.full(3 * n, _BEND_BOUNDS_DEG[0]), -_SHORTENING_FRACTION * rest,
                             np.full(3 * n, _OFFSET_BOUNDS_DEG[0]), [_PAIR_GAIN_BOUNDS[0]]])

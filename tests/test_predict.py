@@ -16,7 +16,7 @@ from workspace_fakes import pure_pcc_rig, run_fast_campaign, truth
 from ruanvision import predict as pr
 from ruanvision.cli import main
 from ruanvision.configs import all_configurations
-from ruanvision.errors import RigFileError
+from ruanvision.errors import DatasetError, RigFileError
 from ruanvision.geometry.pcc import PccRobot
 from ruanvision.poses import Poses, load_poses
 from ruanvision.rig import parse_rig
@@ -191,6 +191,9 @@ def test_fit_holds_what_the_data_cannot_tell(sim_rig, known_rig):
                              for p in ("bend_deg", "shortening_mm", "direction_offset_deg")}
     assert fit.model.bend_deg[1] == (35.0, 35.0, 35.0)  # held at nominal
     np.testing.assert_allclose(fit.model.bend_deg[0], KNOWN_BEND[0], atol=1e-6)
+    rest_only = Poses("rest.csv", "t", ("0/0",), sim_rig.marker_names, P[:1], A[:1], ("",), True)
+    with pytest.raises(DatasetError, match=r"rest\.csv: nothing to fit"):
+        pr.fit_model(sim_rig, rest_only)
 
 
 # -- the import form ----------------------------------------------------------------------
