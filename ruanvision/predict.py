@@ -34,8 +34,8 @@ from scipy.optimize import least_squares
 from ._types import F64
 from .configs import Configuration, all_configurations, spring_names
 from .errors import DatasetError
-from .geometry.pcc import DEFAULT_MIN_BEND_DEG, PccRobot, arc_local, direction_deg, fit_arcs, tilt_deg
-from .poses import Poses, axis_columns, json_safe, known, load_poses, meta_path, position_columns
+from .geometry.pcc import DEFAULT_MIN_BEND_DEG, PccRobot, arc_local, direction_deg, fit_arcs
+from .poses import Poses, axis_columns, json_safe, known, load_poses, meta_path, position_columns, tilts_deg
 from .rig import Rig
 
 #: Built-in nominal bend (deg) of every spring: segment 1, then every later segment.
@@ -240,9 +240,9 @@ def workspace_table(rig: Rig, codes: Sequence[str], positions_mm: F64, axes: F64
         for i, name in enumerate(names):
             row.update(zip(position_columns(name), P[c, i], strict=True))
             row.update(zip(axis_columns(name), A[c, i], strict=True))
-            known = np.isfinite(A[c, i]).all()
-            row[f"{name}_tilt_deg"] = float(tilt_deg(A[c, i])[0]) if known else math.nan
-            row[f"{name}_direction_deg"] = float(direction_deg(A[c, i])[0]) if known else math.nan
+            has_axis = np.isfinite(A[c, i]).all()
+            row[f"{name}_tilt_deg"] = float(tilts_deg(A[c, i])) if has_axis else math.nan
+            row[f"{name}_direction_deg"] = float(direction_deg(A[c, i])[0]) if has_axis else math.nan
         if arcs is not None:
             seg_arcs = list(arcs[c])
         elif np.isfinite(P[c]).all(axis=1).any():

@@ -32,7 +32,7 @@ import pandas as pd
 from .._types import F64
 from ..configs import Configuration
 from ..errors import DatasetError
-from ..poses import AXES, Poses, known
+from ..poses import AXES, Poses, known, tilts_deg
 
 QUANTITIES = ("position_error_mm", "tilt_error_deg", "axis_error_deg")
 RANGE_AXES = ("x", "y", "z", "tilt")
@@ -40,17 +40,6 @@ ALL = "all markers"
 
 
 # -- elementary measures -----------------------------------------------------
-
-def tilts_deg(axes: F64) -> F64:
-    """(..., 3) axes -> (...) tilt from +z in degrees, NaN where the axis is unknown.
-
-    atan2 of the horizontal and vertical parts, not acos of the vertical one: axes
-    read from a CSV carry six significant digits, which acos turns into a tilt
-    error of up to 0.1 degree near the rest pose (u_z close to 1); atan2 keeps them.
-    """
-    a = np.asarray(axes, dtype=np.float64)
-    return np.degrees(np.arctan2(np.hypot(a[..., 0], a[..., 1]), a[..., 2]))
-
 
 def axis_angle_deg(a: F64, b: F64) -> F64:
     """Angle (deg) between unit axes (..., 3) and (..., 3); NaN where either is unknown."""
