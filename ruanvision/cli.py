@@ -21,6 +21,8 @@ from .errors import RuanvisionError
 COMMAND_MODULES = (
     "ruanvision.commands.campaign",
     "ruanvision.commands.dataset",
+    "ruanvision.commands.predict",
+    "ruanvision.commands.report",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
     "ruanvision.commands.driver",
