@@ -17,7 +17,9 @@ message as one line and exits with status 2. Library errors are wrapped with
     │   ├── DriverRefused          the device answered with an error
     │   └── DriverDisconnected     the port went away
     ├── CampaignError           a campaign cannot start or resume
-    └── DatasetError            a dataset, matrix or prediction is unusable
+    ├── DatasetError            a dataset, matrix or prediction is unusable
+    ├── RecordingError          a recording is missing, unreadable or lacks what is asked of it
+    └── ViewerError             the Rerun viewer could not be started or driven
 """
 
 from __future__ import annotations
@@ -77,3 +79,11 @@ class CampaignError(RuanvisionError):
 
 class DatasetError(RuanvisionError):
     """A dataset, matrix or prediction file is missing or malformed."""
+
+
+class RecordingError(RuanvisionError):
+    """A ``.rrd`` recording is missing, not a recording, beyond repair, or lacks what is needed."""
+
+
+class ViewerError(RuanvisionError):
+    """The Rerun viewer (native, web or headless) could not start, bind its port, or answer."""

@@ -13,13 +13,18 @@ Entity tree = transform tree (world frame of the rig: +z down the robot)::
     world/backbone                 the PCC backbone fitted to the markers
     plots/tilt_deg/MARKER, plots/reprojection_px/MARKER, plots/springs/SPRING, plots/settle_mm
     log                            a text log of the campaign
+    campaign                       (static) the campaign record: plan, settings, the rig file
+    steps                          per step: config, repeat, status, reason and the journal's
+                                   step record (JSON), so that a lone .rrd can be summarised
+                                   and re-processed without its campaign folder
 
 Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
-``capture_time``.
+``capture_time``. The viewer opens on ``step``.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -33,6 +38,10 @@ from .geometry.camera import Camera
 from .rig import Rig
 
 APP_ID = "ruanvision"
+#: Version of what ``campaign`` and ``steps`` hold, for the readers in ruanvision.review.
+RECORDING_FORMAT = 1
+CAMPAIGN_ENTITY = "campaign"
+STEPS_ENTITY = "steps"
 
 
 def blueprint(rig: Rig) -> rrb.Blueprint:
@@ -51,6 +60,8 @@ def blueprint(rig: Rig) -> rrb.Blueprint:
             ),
             column_shares=[2, 2, 1],
         ),
+        # A campaign is reviewed step by step (a configuration each), not by wall time.
+        rrb.TimePanel(timeline="step"),
         collapse_panels=True,
     )
 
@@ -60,9 +71,15 @@ def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
 
 
 class RecordingWriter:
-    """Writes one campaign's ``.rrd`` as the campaign goes."""
+    """Writes one campaign's ``.rrd`` as the campaign goes.
 
-    def __init__(self, path: Path, rig: Rig, recording_id: str, name: str) -> None:
+    ``header`` is the campaign record of the journal (plan, settings, the rig
+    file's text); it is kept in the recording so that the recording alone can be
+    reviewed and re-processed. Without it a minimal record (the rig) is kept.
+    """
+
+    def __init__(self, path: Path, rig: Rig, recording_id: str, name: str,
+                 header: Mapping[str, Any] | None = None) -> None:
         self.path = path
         self.rig = rig
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -70,10 +87,18 @@ class RecordingWriter:
         self.rec.send_recording_name(name)
         self._frame = 0
         self._closed = False
-        self._static()
+        if header is None:
+            header = {"name": name, "recording_id": recording_id, "rig_name": rig.name,
+                      "rig_file": rig.source, "rig_text": rig.text,
+                      "n_segments": rig.robot.n_segments, "markers": list(rig.marker_names),
+                      "cameras": list(rig.camera_names)}
+        self._static(header)
 
-    def _static(self) -> None:
+    def _static(self, header: Mapping[str, Any]) -> None:
         rec = self.rec
+        rec.log(CAMPAIGN_ENTITY, rr.AnyValues(format=RECORDING_FORMAT, name=str(header.get("name", "")),
+                                              header=json.dumps(header, separators=(",", ":"))),
+                static=True)
         # The rig's world frame: x, y horizontal, +z down along the hanging robot.
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
         r = self.rig.robot.diameter_mm
@@ -155,6 +180,10 @@ class RecordingWriter:
         if status != "ok":
             text += f": {step.get('reason', '')}"
         rec.log("log", rr.TextLog(text, level="INFO" if status == "ok" else "WARN"))
+        # Last of the step: a step cut short by a crash has no record, and reads as incomplete.
+        rec.log(STEPS_ENTITY, rr.AnyValues(config=config.code, repeat=int(step.get("repeat", 1)),
+                                           status=str(status),
+                                           record=json.dumps(step, separators=(",", ":"))))
 
     def close(self) -> None:
         """Flush and write the footer (a recording cut short can be repaired, see review)."""

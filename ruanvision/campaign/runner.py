@@ -236,20 +236,28 @@ class Runner:
 
     # -- committing -----------------------------------------------------------
     def commit(self, record: dict[str, Any], jpegs: Sequence[Mapping[str, bytes]], backbone: Any) -> None:
-        """Frames to disk, then the journal record (the commit point), then recording and table."""
-        index = int(record["index"])
-        folder = self.folder / FRAMES_DIR / f"step-{index:04d}"
-        folder.mkdir(parents=True, exist_ok=True)
-        names = []
-        for k, images in enumerate(jpegs):
-            for cam, data in images.items():
-                name = f"{cam}-{k}.jpg"
-                _write_durably(folder / name, data)
-                names.append(name)
-        record["frame_files"] = names
-        self.journal.append(record)
-        log_step(self.writer, record, jpegs, backbone)
-        append_measurements(self.folder / MEASUREMENTS_NAME, [record])
+        commit_step(self.folder, self.journal, self.writer, record, jpegs, backbone)
+
+
+def commit_step(folder: Path, journal: Journal, writer: RecordingWriter, record: dict[str, Any],
+                jpegs: Sequence[Mapping[str, bytes]], backbone: Any) -> None:
+    """Frames to disk, then the journal record (the commit point), then recording and table.
+
+    Also how a re-processed campaign (ruanvision.review.reprocess) writes its steps.
+    """
+    index = int(record["index"])
+    step_dir = folder / FRAMES_DIR / f"step-{index:04d}"
+    step_dir.mkdir(parents=True, exist_ok=True)
+    names = []
+    for k, images in enumerate(jpegs):
+        for cam, data in images.items():
+            name = f"{cam}-{k}.jpg"
+            _write_durably(step_dir / name, data)
+            names.append(name)
+    record["frame_files"] = names
+    journal.append(record)
+    log_step(writer, record, jpegs, backbone)
+    append_measurements(folder / MEASUREMENTS_NAME, [record])
 
 
 def log_step(writer: RecordingWriter, record: Mapping[str, Any],

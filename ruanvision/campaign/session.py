@@ -68,8 +68,12 @@ def default_folder(rig: Rig, root: Path = Path("recordings")) -> Path:
     return root / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', rig.name)}-{stamp}"
 
 
-def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, Any]) -> Campaign:
-    """A new campaign folder with its journal header; refuses a folder that holds one."""
+def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, Any],
+           extra: dict[str, Any] | None = None) -> Campaign:
+    """A new campaign folder with its journal header; refuses a folder that holds one.
+
+    ``extra`` adds keys to the header (``reprocessed_from`` for a re-processed campaign).
+    """
     if (folder / JOURNAL_NAME).exists():
         raise CampaignError(f"{folder}: a campaign is already recorded here; use --resume {folder} "
                             "to continue it, or choose another --out")
@@ -89,6 +93,7 @@ def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, A
         "settings": section_to_dict(plan.settings),
         "hardware": hardware_description,
         "plan": plan.to_dict(),
+        **(extra or {}),
     }
     Journal.create(folder / JOURNAL_NAME, header).close()
     return Campaign(folder, rig, plan, header, set())
@@ -99,16 +104,19 @@ def load(folder: Path) -> tuple[Campaign, JournalContents]:
     from .journal import read_journal
 
     contents = read_journal(folder / JOURNAL_NAME)
-    h = contents.header
+    rig, plan = from_header(contents.header, str(folder / JOURNAL_NAME))
+    return Campaign(folder, rig, plan, contents.header, contents.done), contents
+
+
+def from_header(header: dict[str, Any], where: str) -> tuple[Rig, Plan]:
+    """Rig and plan of a campaign record (a journal's first line, or a recording's copy of it)."""
     try:
-        rig = parse_rig(h["rig_text"], f"{folder / JOURNAL_NAME} (its copy of {h['rig_file']})")
-        settings = load_section(CampaignSettings,
-                                TableReader(str(folder / JOURNAL_NAME), h["settings"], "settings"))
-        steps = tuple(Step.from_dict(d, rig.robot.n_segments) for d in h["plan"])
+        rig = parse_rig(header["rig_text"], f"{where} (its copy of {header['rig_file']})")
+        settings = load_section(CampaignSettings, TableReader(where, header["settings"], "settings"))
+        steps = tuple(Step.from_dict(d, rig.robot.n_segments) for d in header["plan"])
     except KeyError as exc:
-        raise CampaignError(f"{folder / JOURNAL_NAME}: the campaign record lacks {exc}") from None
-    plan = Plan(steps, settings)
-    return Campaign(folder, rig, plan, h, contents.done), contents
+        raise CampaignError(f"{where}: the campaign record lacks {exc}") from None
+    return rig, Plan(steps, settings)
 
 
 def rebuild_outputs(campaign: Campaign, contents: JournalContents) -> RecordingWriter:
@@ -118,7 +126,7 @@ def rebuild_outputs(campaign: Campaign, contents: JournalContents) -> RecordingW
     """
     folder = campaign.folder
     writer = RecordingWriter(folder / RECORDING_NAME, campaign.rig, campaign.header["recording_id"],
-                             campaign.header["name"])
+                             campaign.header["name"], header=campaign.header)
     (folder / MEASUREMENTS_NAME).unlink(missing_ok=True)
     cams = campaign.rig.camera_names
     from ..campaign.measure import fit_step
