@@ -19,7 +19,7 @@ Entity tree = transform tree (world frame of the rig: +z down the robot)::
                                    and re-processed without its campaign folder
 
 Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
-``capture_time``. The viewer opens on ``step``.
+``capture_time``.
 """
 
 from __future__ import annotations
@@ -60,8 +60,6 @@ def blueprint(rig: Rig) -> rrb.Blueprint:
             ),
             column_shares=[2, 2, 1],
         ),
-        # A campaign is reviewed step by step (a configuration each), not by wall time.
-        rrb.TimePanel(timeline="step"),
         collapse_panels=True,
     )
 
