@@ -20,6 +20,7 @@ from .errors import RuanvisionError
 COMMAND_MODULES = (
     "ruanvision.commands.campaign",
     "ruanvision.commands.dataset",
+    "ruanvision.commands.review",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
 )
