@@ -74,9 +74,7 @@ def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, A
 
     ``extra`` adds keys to the header (``reprocessed_from`` for a re-processed campaign).
     """
-    if (folder / JOURNAL_NAME).exists():
-        raise CampaignError(f"{folder}: a campaign is already recorded here; use --resume {folder} "
-                            "to continue it, or choose another --out")
+    check_new_folder(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -97,6 +95,13 @@ def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, A
     }
     Journal.create(folder / JOURNAL_NAME, header).close()
     return Campaign(folder, rig, plan, header, set())
+
+
+def check_new_folder(folder: Path) -> None:
+    """Refuse a folder that already holds a campaign."""
+    if (folder / JOURNAL_NAME).exists():
+        raise CampaignError(f"{folder}: a campaign is already recorded here; use --resume {folder} "
+                            "to continue it, or choose another --out")
 
 
 def load(folder: Path) -> tuple[Campaign, JournalContents]:

@@ -240,6 +240,7 @@ def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFac
     if missing:
         raise RecordingError(f"{opened.source}: keeps no camera frames" if not kept else
                              f"{opened.source}: keeps no frames of camera {missing[0]!r}")
+    session.check_new_folder(out)  # before the tracker loads: a mistake should cost nothing
     tracker = (tracker_factory or default_tracker)(rig)
     tracker_name = f"{type(tracker).__module__}.{type(tracker).__qualname__}"
     limit = plan.settings.max_reprojection_px

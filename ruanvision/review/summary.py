@@ -130,6 +130,11 @@ def summarize(opened: OpenedRecording) -> RecordingSummary:
             steps.append(StepReading(index, None, None, INCOMPLETE,
                                      "cut short: the step has data but no record", springs, frames,
                                      tuple(readings)))
+        elif (cut := _cut_short(meta, frames, index in data.positions)) is not None:
+            # Rerun batches rows per entity, so a file cut mid-write may hold a step's record
+            # without all of its frames or markers.
+            steps.append(StepReading(index, meta["config"], meta["repeat"], INCOMPLETE, cut, springs,
+                                     frames, tuple(readings)))
         else:
             steps.append(StepReading(index, meta["config"], meta["repeat"], meta["status"],
                                      meta["reason"], springs, frames, tuple(readings)))
@@ -137,6 +142,16 @@ def summarize(opened: OpenedRecording) -> RecordingSummary:
     return RecordingSummary(str(opened.source), opened.repaired, opened.note, info.application_id,
                             info.recording_id, name, (header or {}).get("rig_name"), markers,
                             cameras, source, tuple(steps), header)
+
+
+def _cut_short(meta: dict[str, Any], frames: int, has_markers: bool) -> str | None:
+    """Why a step with a record is incomplete in the file (None: it is complete)."""
+    recorded = meta.get("frames")
+    if recorded is not None and frames < recorded:
+        return f"cut short: {frames} of its {recorded} frames kept (was {meta['status']})"
+    if meta.get("found") and not has_markers:
+        return f"cut short: its markers were not kept (was {meta['status']})"
+    return None
 
 
 @dataclass
@@ -173,7 +188,9 @@ def _collect(path: Path) -> _Collected:
                 rec = json.loads(row["record"][0])
                 out.step_meta[int(rec["index"])] = {
                     "config": rec["config"], "repeat": int(rec.get("repeat", 1)),
-                    "status": rec.get("status", "ok"), "reason": rec.get("reason", "")}
+                    "status": rec.get("status", "ok"), "reason": rec.get("reason", ""),
+                    "frames": len(rec.get("frames", [])),
+                    "found": any(m.get("n") for m in rec.get("summary", {}).values())}
         elif entity == "/log":
             for text in row.get("TextLog:text", []):
                 m = _LOG_STEP.match(text)
