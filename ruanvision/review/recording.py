@@ -18,9 +18,7 @@ import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pyarrow as pa
+from typing import TYPE_CHECKING, Any
 
 from ..errors import RecordingError
 from ..viz import CAMPAIGN_ENTITY, STEPS_ENTITY
@@ -30,6 +28,9 @@ from .rerun_tool import run_rerun
 RRD_MAGIC = b"RRF"
 REPAIR_TIMEOUT_S = 300.0
 IMAGE_ENTITY = "/world/cameras/{camera}/image"
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 
 @dataclass(frozen=True)

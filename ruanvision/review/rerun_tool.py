@@ -98,7 +98,7 @@ class RerunProcess:
     Ctrl-C reaches ruanvision, which then stops it in order.
     """
 
-    def __init__(self, args: Sequence[str], *, env: Mapping[str, str] | None = None,
+    def __init__(self, args: Sequence[object], *, env: Mapping[str, str] | None = None,
                  what: str = "the rerun viewer") -> None:
         self.args = [str(rerun_executable()), *map(str, args)]
         self.what = what
@@ -183,7 +183,7 @@ class RerunProcess:
             os.killpg(self.proc.pid, sig)
 
 
-def run_rerun(args: Sequence[str], *, timeout_s: float, what: str) -> subprocess.CompletedProcess[str]:
+def run_rerun(args: Sequence[object], *, timeout_s: float, what: str) -> subprocess.CompletedProcess[str]:
     """Run a short rerun command (``rrd optimize``...) to completion within ``timeout_s``."""
     cmd = [str(rerun_executable()), *map(str, args)]
     try:

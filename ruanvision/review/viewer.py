@@ -170,6 +170,8 @@ def screenshot(recording: Path, out: Path, *, step: int | None = None,
                     raise RecordingError(f"{recording}: has no step timeline (not a campaign recording)")
             else:
                 time.sleep(0.1)
+        if timeline.start is None or timeline.end is None:
+            raise RecordingError(f"{recording}: its step timeline is empty")
         first, last = int(timeline.start), int(timeline.end)
         at = last if step is None else step
         if not first <= at <= last:

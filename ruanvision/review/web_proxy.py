@@ -15,7 +15,6 @@ import http.client
 import shutil
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import ClassVar
 
 from ..errors import ViewerError
 from .rerun_tool import LOOPBACK
@@ -45,7 +44,7 @@ class _Handler(BaseHTTPRequestHandler):
     server: _Server
     # One request per connection: simple, and the page only fetches a handful of files.
     protocol_version = "HTTP/1.0"
-    error_content_type: ClassVar[str] = "text/plain"
+    error_content_type = "text/plain"
 
     def do_GET(self) -> None:
         self._forward(send_body=True)
