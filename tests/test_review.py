@@ -527,3 +527,44 @@ def test_the_web_viewer_shows_the_recording_in_headless_chromium(campaign, journ
     port = int(url.split(":")[2].split("/")[0])
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", port)) != 0  # the server is gone
+
+
+def test_the_web_proxy_adds_its_policy_and_serves_loopback_hosts_only(tmp_path):
+    import http.client
+    import threading
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    from ruanvision.review.rerun_tool import free_port
+    from ruanvision.review.web_proxy import CspProxy
+
+    (tmp_path / "index.html").write_text("<p>viewer</p>")
+
+    class Quiet(SimpleHTTPRequestHandler):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, directory=str(tmp_path), **kw)
+
+        def log_message(self, *args):
+            pass
+
+    upstream = ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    thread = threading.Thread(target=upstream.serve_forever, daemon=True)
+    thread.start()
+    try:
+        with CspProxy(free_port(), upstream.server_address[1], grpc_port=4321) as proxy:
+            for host, status in (("127.0.0.1", 200), ("localhost", 200), ("evil.example", 403)):
+                conn = http.client.HTTPConnection("127.0.0.1", proxy.port, timeout=10)
+                try:
+                    conn.request("GET", "/index.html", headers={"Host": f"{host}:{proxy.port}"})
+                    resp = conn.getresponse()
+                    body = resp.read()
+                finally:
+                    conn.close()
+                assert resp.status == status, host
+                if status == 200:
+                    assert body == b"<p>viewer</p>"
+                    csp = resp.getheader("Content-Security-Policy")
+                    assert "default-src 'none'" in csp and "connect-src 'self' http://127.0.0.1:4321" in csp
+    finally:
+        upstream.shutdown()
+        upstream.server_close()
+        thread.join(timeout=5)
