@@ -178,7 +178,8 @@ class RecordingWriter:
         if status != "ok":
             text += f": {step.get('reason', '')}"
         rec.log("log", rr.TextLog(text, level="INFO" if status == "ok" else "WARN"))
-        # Last of the step: a step cut short by a crash has no record, and reads as incomplete.
+        # Logged last; Rerun still batches rows per entity, so a file cut mid-write may hold this
+        # record without all of the step's frames (the review summary checks the frame count).
         rec.log(STEPS_ENTITY, rr.AnyValues(config=config.code, repeat=int(step.get("repeat", 1)),
                                            status=str(status),
                                            record=json.dumps(step, separators=(",", ":"))))
