@@ -23,10 +23,11 @@ COMMAND_MODULES = (
     "ruanvision.commands.dataset",
     "ruanvision.commands.predict",
     "ruanvision.commands.report",
+    "ruanvision.commands.review",
+    "ruanvision.commands.calibrate",
+    "ruanvision.commands.driver",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",
-    "ruanvision.commands.driver",
-    "ruanvision.commands.calibrate",
 )
 
 EXIT_USAGE = 2
