@@ -151,7 +151,7 @@ def build(contents: JournalContents, where: str = "journal") -> Dataset:
             col = f"{name}_{axis_name}_mm"
             base = rest_row[col].iloc[0] if len(rest_row) else np.nan
             table[f"{name}_d{axis_name}_mm"] = table[col] - base
-    ee = _end_effector(rig)
+    ee = rig.end_effector
     matrix = pd.DataFrame({
         "config": table["config"],
         "springs": [" ".join(Configuration.parse(c, n).springs) or "-" for c in table["config"]],
@@ -163,10 +163,6 @@ def build(contents: JournalContents, where: str = "journal") -> Dataset:
     })
     failed = pd.DataFrame(failed_rows, columns=["step", "config", "repeat", "reason"])
     return Dataset(rig, table, matrix, failed, ee)
-
-
-def _end_effector(rig: Rig) -> str:
-    return max(rig.markers, key=lambda m: (m.segment, m.at_mm)).name
 
 
 def build_from_folder(folder: Path) -> Dataset:
@@ -193,7 +189,7 @@ def write(ds: Dataset, folder: Path, formats: Sequence[str] = ("csv",)) -> list[
         if fmt == "csv":
             for stem, t in tables.items():
                 p = folder / f"{stem}.csv"
-                t.to_csv(p, index=False, float_format="%.6g")
+                t.to_csv(p, index=False, float_format="%.9g")
                 out.append(p)
         elif fmt == "parquet":
             for stem, t in tables.items():

@@ -100,11 +100,6 @@ def short_list(codes: Sequence[str], shown: int = 8) -> str:
     return text + (f" and {len(codes) - shown} more" if len(codes) > shown else "")
 
 
-def end_effector_name(rig: Rig) -> str:
-    """The most distal marker (the same rule as the dataset's matrix)."""
-    return max(rig.markers, key=lambda m: (m.segment, m.at_mm)).name
-
-
 @dataclass(frozen=True, eq=False)
 class Poses:
     """Per configuration (row) and marker (column): position and axis, NaN where unknown."""

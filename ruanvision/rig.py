@@ -118,6 +118,11 @@ class Rig:
     def marker_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.markers)
 
+    @property
+    def end_effector(self) -> str:
+        """The marker taken as the end effector: the most distal one (segment, then at_mm)."""
+        return max(self.markers, key=lambda m: (m.segment, m.at_mm)).name
+
 
 # -- loading ---------------------------------------------------------------
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ruanvision.configs import Configuration, check_mask
+from ruanvision.geometry.camera import Camera
 from ruanvision.hardware.cameras import Frames
 from ruanvision.sim.cameras import SimCameraSource
 
@@ -79,8 +80,17 @@ class TruthTracker:
                 continue
             p = np.asarray(m["position_mm"]) + self.bias_mm + self.rng.normal(0, self.noise_mm, 3)
             markers.append({**m, "found": True, "position_mm": p.tolist(), "reprojection_px": 0.2})
-        dets = {name: (_Det("seg1", np.array([[0, 0], [10, 0], [10, 5], [0, 5]], float)),)
-                for name in images}
+        # A band-sized box around each marker's projection, as the tracker would draw it.
+        dets = {}
+        for spec in self.rig.cameras:
+            cam = Camera.from_spec(spec)
+            boxes = []
+            for m in truth["markers"]:
+                u, v = cam.project(np.asarray(m["position_mm"]))[0]
+                if np.isfinite(u):
+                    boxes.append(_Det(m["name"], np.array([[u - 45, v - 9], [u + 45, v - 9],
+                                                           [u + 45, v + 9], [u - 45, v + 9]])))
+            dets[spec.name] = tuple(boxes)
         return _Result(markers, dets)
 
 
@@ -109,3 +119,26 @@ class RecordingSource:
 
     def close(self) -> None:
         pass
+
+
+def rig_with_sim(rig, **sim_changes):
+    """The rig with some [sim] keys changed, in its text too, so that a campaign's
+    journal records the rig that was really simulated."""
+    import tomlkit
+
+    from ruanvision.rig import parse_rig
+
+    doc = tomlkit.parse(rig.text)
+    sim = doc.setdefault("sim", tomlkit.table())
+    def plain(v):
+        return [plain(x) for x in v] if isinstance(v, (tuple, list)) else v
+
+    for key, value in sim_changes.items():
+        sim[key] = plain(value)
+    return parse_rig(tomlkit.dumps(doc), rig.source)
+
+
+def pure_pcc_rig(rig, **sim_changes):
+    """The simulated rig without gravity, scatter or play: the robot then obeys PCC exactly."""
+    return rig_with_sim(rig, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_strength=0.0,
+                        scatter_bend_deg=0.0, hysteresis_bend_deg=0.0, **sim_changes)

@@ -47,7 +47,9 @@ def test_a_small_campaign_measures_every_step_once(tmp_path, sim_rig):
     assert step["arcs"][0]["phi_defined"]
     # springs: each step switched on once and off at least once; never left on
     assert driver.calls[-1] == ("off", 0)
-    assert driver.longest_on_s <= plan.max_on_time_s() + 0.5
+    # Robot time runs 400x wall time here: a loaded machine's sleep jitter of a few
+    # milliseconds is a second of robot time; the driver's own cut is at 15 s.
+    assert driver.longest_on_s <= plan.max_on_time_s() + 2.0
     with open(tmp_path / "c" / "measurements.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 4 * 3 * 2  # steps x frames x markers

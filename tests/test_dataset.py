@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 
@@ -17,16 +16,9 @@ from ruanvision.cli import main
 from ruanvision.configs import Configuration
 from ruanvision.sim.clock import SimClock
 from ruanvision.sim.robot import SimRobot
-from tests.campaign_fakes import FakeDriver, RecordingSource, TruthTracker
+from tests.campaign_fakes import FakeDriver, RecordingSource, TruthTracker, pure_pcc_rig
 
 CODES = ("0/0", "A/0", "B/0", "0/AB", "A/BC", "CA/C")
-
-
-def pure_pcc_rig(rig):
-    """The simulated rig without gravity, scatter or hysteresis: exactly PCC."""
-    sim = dataclasses.replace(rig.sim, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_strength=0.0,
-                              scatter_bend_deg=0.0, hysteresis_bend_deg=0.0)
-    return dataclasses.replace(rig, sim=sim)
 
 
 def run_campaign(folder, rig, codes=CODES, repeats=2, fail_names=()):

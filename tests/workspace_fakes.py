@@ -8,7 +8,6 @@ configuration sweep takes a few seconds instead of minutes of rendering.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from ruanvision.configs import Configuration, all_configurations
 from ruanvision.hardware.cameras import Frames
 from ruanvision.sim.clock import SimClock
 from ruanvision.sim.robot import SimRobot
-from tests.campaign_fakes import FakeDriver, TruthTracker
+from tests.campaign_fakes import FakeDriver, TruthTracker, pure_pcc_rig  # noqa: F401 - re-exported
 
 
 class BlankCameraSource:
@@ -60,13 +59,6 @@ def run_fast_campaign(folder: Path, rig, codes=None, repeats: int = 1, write_dat
     if write_dataset:
         ds.write(ds.build_from_folder(folder), folder)
     return folder
-
-
-def pure_pcc_rig(rig, **sim_changes):
-    """The simulated rig without gravity, scatter or play: the robot then obeys PCC exactly."""
-    sim = dataclasses.replace(rig.sim, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_strength=0.0,
-                              scatter_bend_deg=0.0, hysteresis_bend_deg=0.0, **sim_changes)
-    return dataclasses.replace(rig, sim=sim)
 
 
 def truth(rig, codes):

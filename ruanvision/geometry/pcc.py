@@ -142,7 +142,8 @@ def backbone(arcs: object, step_mm: float = 2.0) -> tuple[F64, F64]:
 def tilt_deg(axes: object) -> F64:
     """Angle (deg) between unit axes (N, 3) and the world +z (rest direction)."""
     a = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
-    return np.degrees(np.arccos(np.clip(a[:, 2] / np.linalg.norm(a, axis=1), -1.0, 1.0)))
+    # atan2 keeps small tilts exact where arccos of a cosine near 1 would not.
+    return np.degrees(np.arctan2(np.hypot(a[:, 0], a[:, 1]), a[:, 2]))
 
 
 def direction_deg(axes: object) -> F64:

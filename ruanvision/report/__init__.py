@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DatasetError
-from ..poses import Poses, end_effector_name, json_safe
+from ..poses import Poses, json_safe
 from ..rig import Rig
 from .compare import Comparison, compare
 from .documents import Image, report_blocks, to_html, to_markdown
@@ -47,7 +47,7 @@ class Report:
 def make_report(measured: Poses, predicted: Poses, folder: Path, rig: Rig, *,
                 title: str = DEFAULT_TITLE, recording: bool = True) -> Report:
     """Compare ``predicted`` with ``measured`` and write every output into ``folder``."""
-    c = compare(measured, predicted, end_effector_name(rig))
+    c = compare(measured, predicted, rig.end_effector)
     folder = Path(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -58,7 +58,7 @@ def make_report(measured: Poses, predicted: Poses, folder: Path, rig: Rig, *,
     def table(name: str, df: Any) -> None:
         path = folder / name
         try:
-            df.to_csv(path, index=False, float_format="%.6f")
+            df.to_csv(path, index=False, float_format="%.9g")
         except OSError as exc:
             raise DatasetError(f"{path}: cannot write: {exc.strerror or exc}") from exc
         files.append(path)
