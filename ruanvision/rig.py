@@ -64,7 +64,7 @@ class CameraSpec:
 
     name: str
     size_px: tuple[int, int]  # (width, height)
-    K: tuple[tuple[float, float, float], ...]
+    K: tuple[tuple[float, ...], ...]  # 3x3
     dist: tuple[float, ...]
     rvec: tuple[float, float, float]
     tvec_mm: tuple[float, float, float]

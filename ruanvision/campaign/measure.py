@@ -72,8 +72,8 @@ def summarize(names: Sequence[str], frames: Sequence[Sequence[MarkerRecord]]) ->
         med = np.median(p, axis=0)
         a = np.median(A[ok, i], axis=0)
         a /= np.linalg.norm(a)
-        reproj = [f[i].get("reprojection_px") for f in frames if f[i].get("found")]
-        reproj = [r for r in reproj if r is not None]
+        reproj = [float(f[i]["reprojection_px"]) for f in frames
+                  if f[i].get("found") and f[i].get("reprojection_px") is not None]
         out[name] = {
             "n": n,
             "position_mm": med.tolist(),

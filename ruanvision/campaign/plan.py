@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import random
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from ..configs import Configuration, all_configurations
 from ..errors import CampaignError
@@ -39,10 +40,10 @@ class Step:
                 "cool_s": self.cool_s}
 
     @classmethod
-    def from_dict(cls, d: dict[str, object], n_segments: int) -> Step:
-        return cls(int(d["index"]), Configuration.parse(str(d["config"]), n_segments),  # type: ignore[call-overload]
-                   int(d["repeat"]), float(d["heat_min_s"]), float(d["settle_max_s"]),  # type: ignore[arg-type]
-                   float(d["cool_s"]))  # type: ignore[arg-type]
+    def from_dict(cls, d: Mapping[str, Any], n_segments: int) -> Step:
+        return cls(int(d["index"]), Configuration.parse(str(d["config"]), n_segments),
+                   int(d["repeat"]), float(d["heat_min_s"]), float(d["settle_max_s"]),
+                   float(d["cool_s"]))
 
 
 @dataclass(frozen=True)

@@ -249,7 +249,7 @@ def run_campaign(args: argparse.Namespace) -> int:
     data_files = dataset.write(dataset.build(contents, str(camp.folder / "journal.jsonl")),
                                camp.folder)
     failed = [s for s in contents.steps if s["status"] != "ok"]
-    summary = {"folder": str(camp.folder), "steps": len(contents.steps), "planned": len(plan),
+    summary: dict[str, Any] = {"folder": str(camp.folder), "steps": len(contents.steps), "planned": len(plan),
                "failed": [{"index": s["index"], "config": s["config"], "reason": s["reason"]}
                           for s in failed],
                "measured_now": len(result.measured), "wall_s": round(wall, 2),

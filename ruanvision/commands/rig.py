@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 from ..rig import resolve_rig, resolve_rig_path
 from ..settings import CampaignSettings, DriverSettings, ModelSettings, SimSettings
@@ -27,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_check(args: argparse.Namespace) -> int:
     path = resolve_rig_path(args.rig)
     rig = resolve_rig(args.rig)
-    summary = {
+    summary: dict[str, Any] = {
         "file": str(path), "name": rig.name, "segments": rig.robot.n_segments,
         "segment_lengths_mm": list(rig.robot.segment_lengths_mm),
         "markers": [m.name for m in rig.markers],

@@ -57,12 +57,13 @@ class Camera:
             return arr
         return cls(name, (int(size_px[0]), int(size_px[1])), ro(K, (3, 3)),
                    ro(np.ravel(np.asarray(dist, dtype=np.float64)), None),
-                   ro(np.ravel(rvec), (3,)), ro(np.ravel(tvec_mm), (3,)))
+                   ro(np.ravel(np.asarray(rvec, dtype=np.float64)), (3,)),
+                   ro(np.ravel(np.asarray(tvec_mm, dtype=np.float64)), (3,)))
 
     def to_spec(self) -> CameraSpec:
         return CameraSpec(
             name=self.name, size_px=self.size_px,
-            K=tuple(tuple(float(v) for v in row) for row in self.K),  # type: ignore[arg-type]
+            K=tuple(tuple(float(v) for v in row) for row in self.K),
             dist=tuple(float(v) for v in self.dist),
             rvec=tuple(float(v) for v in self.rvec),  # type: ignore[arg-type]
             tvec_mm=tuple(float(v) for v in self.tvec_mm))  # type: ignore[arg-type]
@@ -177,7 +178,7 @@ def triangulate(cameras: Sequence[Camera], points_px: object) -> tuple[F64, F64]
     seen = np.zeros((n_cam, n_pts), dtype=bool)
     for c, cam in enumerate(cameras):
         xy = cam.normalize(obs[c])
-        ok = np.isfinite(xy).all(axis=1)
+        ok: Mask = np.asarray(np.isfinite(xy).all(axis=1))
         seen[c] = ok
         P = cam.extrinsic_matrix
         xy0 = np.where(ok[:, None], xy, 0.0)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from .._types import F64
+from .._types import F64, Mask
 
 #: Below this bend angle (kappa * s) a segment's bending plane is reported undefined.
 DEFAULT_MIN_BEND_DEG = 1.0
@@ -234,15 +234,15 @@ def fit_arcs(robot: PccRobot, positions_mm: object, axes: object | None = None, 
     n = robot.n_segments
     seg = np.asarray(robot.marker_segments) - 1
     rest = np.asarray(robot.segment_lengths_mm, dtype=np.float64)
-    have_pos = np.isfinite(P).all(axis=1)
-    have_axis = np.isfinite(U).all(axis=1) & have_pos
+    have_pos: Mask = np.asarray(np.isfinite(P).all(axis=1))
+    have_axis: Mask = np.isfinite(U).all(axis=1) & have_pos
     # The fit can only reach segments whose every predecessor has a marker.
-    fitted = np.zeros(n, dtype=bool)
+    fitted: Mask = np.zeros(n, dtype=bool)
     for k in range(n):
         if not have_pos[seg == k].any() or (k > 0 and not fitted[k - 1]):
             break
         fitted[k] = True
-    m_used = have_pos & fitted[seg]
+    m_used: Mask = have_pos & fitted[seg]
     nf = int(fitted.sum())
 
     # Initial guess, segment by segment, from the most distal marker of each.

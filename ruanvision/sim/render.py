@@ -298,8 +298,8 @@ class CameraRenderer:
                 items.append((float(depth[sl].mean()), fixed, (*colour, 255.0)))
             off += len(poly)
         items.sort(key=lambda it: -it[0])
-        for _, poly, colour in items:
-            cv2.fillConvexPoly(canvas, poly, colour, cv2.LINE_8, _SHIFT)
+        for _, fixed_poly, paint in items:
+            cv2.fillConvexPoly(canvas, fixed_poly, paint, cv2.LINE_8, _SHIFT)
         _close_pinholes(canvas)
         img[y0:y1, x0:x1] = cv2.resize(canvas[:, :, :3], (x1 - x0, y1 - y0),
                                        interpolation=cv2.INTER_AREA)
