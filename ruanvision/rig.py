@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RigFileError
-from .settings import CampaignSettings, DriverSettings, ModelSettings, SimSettings
+from .settings import (CampaignSettings, DriverSettings, ModelSettings, SimSettings,
+                       TrackerSettings)
 from .tables import TableReader, load_section
 
 DEFAULT_RIG_NAME = "ruan-sim.toml"
@@ -94,6 +95,7 @@ class Rig:
     sim: SimSettings = field(default_factory=SimSettings)
     campaign: CampaignSettings = field(default_factory=CampaignSettings)
     model: ModelSettings = field(default_factory=ModelSettings)
+    tracker: TrackerSettings = field(default_factory=TrackerSettings)
     source: str = "<memory>"  # the file it was read from, for messages
     text: str = ""  # the file's text, copied into campaign journals
 
@@ -161,9 +163,11 @@ def rig_from_dict(data: dict[str, Any], where: str = "<rig>", text: str = "") ->
         top.fail("campaign.order", f"expected 'listed' or 'shuffled', got {campaign.order!r}")
     model = load_section(ModelSettings, top.sub("model", required=False))
     _check_model(top, model, robot)
+    tracker = load_section(TrackerSettings, top.sub("tracker", required=False))
     top.finish()
     return Rig(name=name, robot=robot, markers=markers, cameras=cameras, driver=driver,
-               sim=sim, campaign=campaign, model=model, source=where, text=text)
+               sim=sim, campaign=campaign, model=model, tracker=tracker, source=where,
+               text=text)
 
 
 def _robot(r: TableReader) -> RobotSpec:

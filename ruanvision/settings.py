@@ -154,3 +154,51 @@ class ModelSettings:
         minimum=-60.0, maximum=60.0)
     pair_gain: float = setting(
         1.0, "bend of two springs together relative to the vector sum of each alone", positive=True)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """``[tracker]``: how rings are found in each view and fused across views.
+
+    The defaults suit the shipped rigs and the paper's robot (pale silicone,
+    saturated rings, PLA joint discs); a rig file without the table gets them.
+    """
+
+    hue_tolerance_deg: float = setting(
+        16.0, "largest hue difference (degrees) between a band pixel and its marker's color_rgb",
+        positive=True, maximum=90.0)
+    min_saturation: float = setting(
+        0.35, "smallest saturation (0-1) of a band pixel; body, discs and backdrop are greyer",
+        minimum=0.0, maximum=1.0)
+    min_value: float = setting(
+        0.08, "smallest brightness (0-1) of a band pixel: darker pixels carry no reliable hue",
+        minimum=0.0, maximum=1.0)
+    min_area_px: float = setting(
+        60.0, "smallest band blob, in full-resolution pixels", positive=True)
+    search_step_px: int = setting(
+        2, "subsampling of the full-frame colour search (1 = every pixel)", minimum=1, maximum=8)
+    profile_step_px: float = setting(
+        1.5, "spacing of the sub-pixel edge profiles along a band", minimum=0.5, maximum=8.0)
+    max_thickness_ratio: float = setting(
+        1.6, "a band's thickness over its length may exceed width_mm / diameter_mm by this factor",
+        minimum=1.0)
+    refine: bool = setting(
+        True, "fit the band model to the edges of all views at once (false: the paper's "
+              "centroid-and-triangulate)")
+    max_reprojection_px: float = setting(
+        1.5, "a marker whose fitted band misses its edges by more (RMS) is reported not found",
+        positive=True)
+    width_tolerance: float = setting(
+        0.3, "the fitted band width may differ from width_mm by this fraction (segments shorten)",
+        positive=True, maximum=0.9)
+    max_iterations: int = setting(
+        40, "iterations of the least-squares band fit", minimum=1)
+    predict: bool = setting(
+        True, "when tracking a sequence, search near the previous frame's bands first")
+    roi_margin_px: float = setting(
+        40.0, "margin around each band's predicted image when tracking a sequence", minimum=0.0)
+    disc_thickness_mm: float = setting(
+        2.0, "thickness of the PLA joint discs at the segment ends", minimum=0.0)
+    disc_overhang_mm: float = setting(
+        1.0, "how far the joint discs stand out of the body: they can hide a band's edge "
+             "(0 = no discs)", minimum=0.0)

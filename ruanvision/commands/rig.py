@@ -7,7 +7,8 @@ import json
 from typing import Any
 
 from ..rig import resolve_rig, resolve_rig_path
-from ..settings import CampaignSettings, DriverSettings, ModelSettings, SimSettings
+from ..settings import (CampaignSettings, DriverSettings, ModelSettings, SimSettings,
+                        TrackerSettings)
 from ..tables import describe_section
 from . import add_rig_argument
 
@@ -50,7 +51,8 @@ def run_check(args: argparse.Namespace) -> int:
 
 def run_keys(args: argparse.Namespace) -> int:
     for cls, table in ((SimSettings, "sim"), (DriverSettings, "driver"),
-                       (CampaignSettings, "campaign"), (ModelSettings, "model")):
+                       (CampaignSettings, "campaign"), (ModelSettings, "model"),
+                       (TrackerSettings, "tracker")):
         for line in describe_section(cls, table):
             print(line)
     return 0
