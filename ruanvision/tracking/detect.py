@@ -1,0 +1,552 @@
+"""Ring bands in one camera image: colour segmentation, rectangles, sub-pixel edges.
+
+Per colour of the rig's markers:
+
+1. Segment by hue and saturation (HSV), which shading and exposure leave
+   mostly alone, on a subsampled copy of the frame (or at full resolution in a
+   region predicted from the previous frame).
+2. Each blob large enough is cut out at full resolution. A *chroma signal*
+   (each pixel's colour projected on the band colour's direction away from
+   grey) is linear in the mixture of colours a pixel straddling an edge sees,
+   and the body, discs and backdrop are near grey: its half-way crossing
+   between the local levels either side is the edge, to a small fraction of a
+   pixel, whatever the shading.
+3. Profiles across the band (top and bottom edges) and along it near its ends
+   (the silhouettes) give sub-pixel edge points; the blob must be band-shaped
+   (an even thickness, thin for its length, both edges with a pale body
+   beyond them) or it is rejected with a reason.
+4. Bands are assigned to markers by colour and, among markers of one colour,
+   by their order along the robot (distance from the base's image).
+
+Pixels are distorted image coordinates, (0, 0) the centre of the top-left pixel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .._types import F64
+from ..errors import TrackingError
+from ..geometry.camera import Camera
+from ..settings import TrackerSettings
+from .model import BOTTOM, SIDE, TOP, MarkerModel
+
+_SAMPLE_PX = 0.5  # step along a profile
+_LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
+_PAD_PX = 10  # margin around a blob when it is cut out at full resolution
+
+
+@dataclass(frozen=True, eq=False)
+class BandDetection:
+    """One band in one view (distorted pixels).
+
+    ``axis_dir`` is the image direction of the band's axis (across the band),
+    pointing away from the robot's base; ``angle_deg`` its inclination, from
+    the image's +y (down) toward +x. ``length_px`` is along the band (the
+    body's apparent diameter), ``width_px`` across it. ``edge_points_px`` are
+    the sub-pixel edge points, ``edge_kind`` says which edge each is on
+    (:data:`~ruanvision.tracking.model.TOP` toward the base, ``BOTTOM``, ``SIDE``).
+    """
+
+    marker: str
+    camera: str
+    centre_px: F64  # (2,)
+    axis_dir: F64  # (2,) unit
+    length_px: float
+    width_px: float
+    angle_deg: float
+    corners_px: F64  # (4, 2)
+    area_px: float  # of the colour blob
+    centroid_px: F64  # (2,) the colour blob's centroid (what the paper's method triangulates)
+    edge_points_px: F64 = field(repr=False)  # (N, 2)
+    edge_kind: np.ndarray = field(repr=False)  # (N,) int8
+
+    def with_marker(self, marker: str) -> BandDetection:
+        return dataclasses.replace(self, marker=marker)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"marker": self.marker, "camera": self.camera,
+                "centre_px": [float(v) for v in self.centre_px],
+                "axis_dir": [float(v) for v in self.axis_dir],
+                "length_px": self.length_px, "width_px": self.width_px,
+                "angle_deg": self.angle_deg,
+                "corners_px": [[float(v) for v in p] for p in self.corners_px]}
+
+
+@dataclass(frozen=True)
+class ColourGroup:
+    """Markers sharing one colour, in their order along the robot, and how to find it."""
+
+    color_rgb: tuple[int, int, int]
+    markers: tuple[MarkerModel, ...]
+    hue_ranges: tuple[tuple[int, int], ...]  # OpenCV hue units (0-179), inclusive
+    chroma_bgr: F64  # (3,) unit: the colour's direction away from grey, BGR order
+    thickness_ratio: float  # expected thickness / length at most (width / diameter)
+
+
+@dataclass(frozen=True)
+class ViewDetections:
+    """What one view gave: detections by marker name, and why the others are missing."""
+
+    camera: str
+    bands: Mapping[str, BandDetection]
+    missing: Mapping[str, str]  # marker name -> reason
+
+
+def colour_groups(models: Sequence[MarkerModel], settings: TrackerSettings) -> tuple[ColourGroup, ...]:
+    """Group markers by colour; order each group along the robot.
+
+    Hue windows of different colours are narrowed so that they never overlap.
+    Raises TrackingError for a colour too grey to be told from the body by hue.
+    """
+    by_colour: dict[tuple[int, int, int], list[MarkerModel]] = {}
+    for m in models:
+        by_colour.setdefault(tuple(m.color_rgb), []).append(m)  # type: ignore[arg-type]
+    hues = {}
+    for rgb in by_colour:
+        hsv = cv2.cvtColor(np.uint8([[rgb[::-1]]]), cv2.COLOR_BGR2HSV)[0, 0]
+        sat = hsv[1] / 255.0
+        if sat < settings.min_saturation + 0.15 or hsv[2] / 255.0 < settings.min_value + 0.15:
+            names = ", ".join(m.name for m in by_colour[rgb])
+            raise TrackingError(
+                f"marker {names}: color_rgb {list(rgb)!r} is too grey or too dark to be found by "
+                f"hue (saturation {sat:.2f}; tracker.min_saturation is {settings.min_saturation:g})")
+        hues[rgb] = float(hsv[0]) * 2.0  # degrees
+    groups = []
+    for rgb, members in by_colour.items():
+        tol = settings.hue_tolerance_deg
+        for other, h in hues.items():
+            if other != rgb:
+                gap = abs((hues[rgb] - h + 180.0) % 360.0 - 180.0)
+                tol = min(tol, 0.5 * gap)
+        if tol < 3.0:
+            raise TrackingError(
+                f"marker colours {list(rgb)!r} and others are within {2 * tol:.1f} degrees of hue: "
+                "they cannot be told apart")
+        lo = (hues[rgb] - tol) / 2.0
+        hi = (hues[rgb] + tol) / 2.0
+        ranges: list[tuple[int, int]] = []
+        if lo < 0:
+            ranges += [(0, math.floor(hi)), (math.ceil(lo + 180.0), 179)]
+        elif hi >= 180:
+            ranges += [(math.ceil(lo), 179), (0, math.floor(hi - 180.0))]
+        else:
+            ranges.append((math.ceil(lo), math.floor(hi)))
+        bgr = np.asarray(rgb[::-1], dtype=np.float64)
+        chroma = bgr - bgr.mean()
+        ordered = tuple(sorted(members, key=lambda m: m.material_mm))
+        ratio = max(2.0 * m.half_width_mm / (2.0 * m.radius_mm) for m in members)
+        groups.append(ColourGroup(tuple(rgb), ordered, tuple(ranges),  # type: ignore[arg-type]
+                                  chroma / np.linalg.norm(chroma), ratio))
+    return tuple(groups)
+
+
+# -- segmentation -----------------------------------------------------------
+
+class _Colours:
+    """The hue and the saturation-and-brightness mask of one (sub)image, computed once."""
+
+    def __init__(self, bgr: np.ndarray, settings: TrackerSettings) -> None:
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+        smin = int(math.ceil(settings.min_saturation * 255))
+        vmin = int(math.ceil(settings.min_value * 255))
+        self.sv = cv2.inRange(hsv, (0, smin, vmin), (255, 255, 255))
+        self.hue = cv2.extractChannel(hsv, 0)
+
+    def mask(self, group: ColourGroup) -> np.ndarray:
+        """uint8 mask of the pixels of ``group``'s colour."""
+        mask = None
+        for lo, hi in group.hue_ranges:
+            m = cv2.inRange(self.hue, lo, hi)
+            mask = m if mask is None else cv2.bitwise_or(mask, m)
+        assert mask is not None  # colour_groups gives every group at least one range
+        return cv2.bitwise_and(mask, self.sv)
+
+
+@dataclass
+class _Candidate:
+    points_px: F64  # (K, 2) the blob's outline, full-resolution pixels
+    box: tuple[int, int, int, int]  # full-resolution x0, y0, x1, y1 (inclusive) of the blob
+    area_px: float
+    step: int  # the resolution it was found at
+
+
+def _blobs(mask: np.ndarray, step: int, offset: tuple[int, int], min_area_px: float
+           ) -> tuple[list[_Candidate], int]:
+    """Blobs of a (possibly subsampled) mask, largest first, in full-resolution
+    coordinates; also the number of mask pixels."""
+    count = cv2.countNonZero(mask)
+    if count == 0:
+        return [], 0
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    out = []
+    min_cells = min_area_px / (step * step)
+    for c in contours:
+        x, y, w, h = cv2.boundingRect(c)
+        if w * h < min_cells:  # speckle: most of the contours of a noisy image
+            continue
+        # Contour area misses the boundary pixels' outer halves: add half the perimeter.
+        cells = cv2.contourArea(c) + 0.5 * cv2.arcLength(c, True) + 1.0
+        if cells < min_cells:
+            continue
+        pts = c.reshape(-1, 2).astype(np.float64) * step + offset
+        out.append(_Candidate(pts, (offset[0] + x * step, offset[1] + y * step,
+                                    offset[0] + (x + w - 1) * step, offset[1] + (y + h - 1) * step),
+                              cells * step * step, step))
+    out.sort(key=lambda c: -c.area_px)
+    return out, count
+
+
+# -- sub-pixel edges ----------------------------------------------------------
+
+def _sample(signal: np.ndarray, pts: F64) -> F64:
+    """Bilinear samples of an image at (..., 2) pixel positions: (...) or (..., channels)."""
+    shp = pts.shape[:-1]
+    flat = pts.reshape(1, -1, 2).astype(np.float32)
+    out = cv2.remap(signal, flat, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    extra = out.shape[2:] if out.ndim == 3 else ()
+    return out.reshape(shp + extra).astype(np.float64)
+
+
+def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
+    """Sub-pixel crossing of one edge on each profile.
+
+    prof: (P, S) profiles; at: (P,) the coarse sample index of the band sample
+    next to the edge; inward: +1 when the band is at larger indices (a rising
+    edge), -1 otherwise. The threshold is half-way between the levels read
+    ``_LEVEL_PX`` inside and outside the edge: the crossing of a chroma signal
+    that is linear in the colours' mixture sits on the edge whatever the
+    shading. Returns the position (samples; NaN where not found), and the
+    inside and outside levels.
+    """
+    P, S = prof.shape
+    k = int(round(_LEVEL_PX / _SAMPLE_PX))
+    rows = np.arange(P)
+    inside = prof[rows, np.minimum(np.maximum(at + inward * k, 0), S - 1)]
+    outside = prof[rows, np.minimum(np.maximum(at - inward * (k + 1), 0), S - 1)]
+    thr = 0.5 * (inside + outside)
+    idx = np.minimum(np.maximum(at[:, None] + np.arange(-k - 1, k + 1)[None, :], 0), S - 2)
+    a = prof[rows[:, None], idx]
+    b = prof[rows[:, None], idx + 1]
+    t = thr[:, None]
+    hit = ((a < t) & (b >= t)) if inward > 0 else ((a >= t) & (b < t))
+    # The bracketing pair nearest the coarse crossing (between at-1 and at when rising).
+    target = (at - 1 if inward > 0 else at)[:, None]
+    dist = np.where(hit, np.abs(idx - target), S + 1)
+    j = np.argmin(dist, axis=1)
+    ok = dist[rows, j] <= S
+    aj, bj = a[rows, j], b[rows, j]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pos = np.where(ok, idx[rows, j] + (thr - aj) / (bj - aj), np.nan)
+    return pos, inside, outside
+
+
+def _runs(prof: F64) -> tuple[np.ndarray, np.ndarray]:
+    """Per profile: first and last sample of the run above half-height that
+    holds the profile's peak; -1 where the run reaches the profile's end (the
+    edge is not on the profile)."""
+    P, S = prof.shape
+    peak_i = np.argmax(prof, axis=1)
+    peak = prof[np.arange(P), peak_i]
+    low = np.min(prof, axis=1)
+    below = prof < (0.5 * (peak + low))[:, None]
+    idx = np.arange(S)[None, :]
+    first = np.where(below & (idx < peak_i[:, None]), idx, -1).max(axis=1) + 1
+    last = np.where(below & (idx > peak_i[:, None]), idx, S).min(axis=1) - 1
+    return np.where(first <= 0, -1, first), np.where(last >= S - 1, -1, last)
+
+
+class _Rejected(Exception):
+    """A blob that is not a band; the message says why."""
+
+
+def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: TrackerSettings,
+             base_px: F64, camera: str) -> BandDetection:
+    """Sub-pixel rectangle and edges of one candidate blob, or raise _Rejected."""
+    h_img, w_img = image.shape[:2]
+    bx0, by0, bx1, by1 = cand.box
+    st = cand.step
+    if bx0 <= st - 1 or by0 <= st - 1 or bx1 >= w_img - st or by1 >= h_img - st:
+        raise _Rejected("band cut by the image border")
+    rect = cv2.minAreaRect(cand.points_px.astype(np.float32))
+    box = cv2.boxPoints(rect).astype(np.float64)
+    e1, e2 = box[1] - box[0], box[2] - box[1]
+    if np.linalg.norm(e1) < np.linalg.norm(e2):
+        e1, e2 = e2, e1
+    # The outline runs through the blob's outer pixels' centres (of the search
+    # resolution): the blob reaches about half a step further.
+    length, thick = float(np.linalg.norm(e1)) + st, float(np.linalg.norm(e2)) + st
+    if length < 4.0 or thick < 2.0:
+        raise _Rejected("blob too small to be a band")
+    long_dir = e1 / np.linalg.norm(e1)
+    across = np.array([-long_dir[1], long_dir[0]])
+    centre0 = np.asarray(rect[0], dtype=np.float64)
+    if np.isfinite(base_px).all() and np.dot(across, centre0 - base_px) < 0:
+        across = -across
+    long_dir = np.array([across[1], -across[0]])  # keep (long, across) right-handed
+    reach = 0.5 * thick + 3 * _LEVEL_PX + 2.0
+    half = 0.5 * length + 3 * _LEVEL_PX + 4.0
+    ext = np.abs(long_dir) * half + np.abs(across) * reach + 2.0
+    cx0, cy0 = int(max(0, math.floor(centre0[0] - ext[0]))), int(max(0, math.floor(centre0[1] - ext[1])))
+    cx1 = int(min(w_img, math.ceil(centre0[0] + ext[0]) + 1))
+    cy1 = int(min(h_img, math.ceil(centre0[1] + ext[1]) + 1))
+    crop = image[cy0:cy1, cx0:cx1]
+    signal = cv2.transform(crop.astype(np.float32),
+                           group.chroma_bgr.reshape(1, 3).astype(np.float32))
+    origin = np.array([cx0, cy0], dtype=np.float64)
+
+    # Profiles across the band: its top and bottom edges.
+    step = settings.profile_step_px
+    n_prof = max(5, int(0.86 * length / step))
+    t = (np.arange(n_prof) - (n_prof - 1) / 2) * (0.86 * length / max(n_prof - 1, 1))
+    s = np.arange(-reach, reach + 1e-9, _SAMPLE_PX)
+    line = centre0 + t[:, None] * long_dir  # (P, 2) the profiles' points on the centre line
+    pts = line[:, None, :] + s[None, :, None] * across[None, None, :]
+    prof = _sample(signal, pts - origin)
+    first, last = _runs(prof)
+    valid = (first > 0) & (last > 0)
+    if valid.sum() < 3:
+        raise _Rejected("no band edges across the blob")
+    r_pos, r_in, r_out = _edge(prof, np.maximum(first, 0), +1)
+    f_pos, f_in, f_out = _edge(prof, np.maximum(last, 0), -1)
+    top = r_pos * _SAMPLE_PX + s[0]  # offsets from the centre line, px
+    bot = f_pos * _SAMPLE_PX + s[0]
+    thick_k = bot - top
+    with np.errstate(invalid="ignore"):
+        valid &= np.isfinite(thick_k) & (r_in - r_out > 0.25 * np.abs(r_in)) & (
+            f_in - f_out > 0.25 * np.abs(f_in))
+    if valid.sum() < 3:
+        raise _Rejected("no band edges across the blob")
+    med = _median(thick_k[valid])
+    even = valid & (np.abs(thick_k - med) <= 0.2 * med + 1.0)
+    if even.sum() < 0.5 * n_prof:
+        raise _Rejected("not band-shaped: uneven thickness")
+    if med > settings.max_thickness_ratio * group.thickness_ratio * length + 2.0:
+        raise _Rejected(f"not band-shaped: {med:.0f} px thick for {length:.0f} px long")
+    # A band lies on the pale body: beyond its top and bottom edges the image is
+    # bright. Black there means the image is cut (truncated, blanked).
+    d = 2.0 * _LEVEL_PX + 1.0
+    few = np.flatnonzero(even)[:: max(1, int(even.sum()) // 8)]
+    beyond = np.vstack([line[few] + (top[few] - d)[:, None] * across,
+                        line[few] + (bot[few] + d)[:, None] * across]) - origin
+    if _median(_sample(crop, beyond).max(axis=1)) < settings.min_value * 255:
+        raise _Rejected("band cut off: nothing bright beyond its edges")
+
+    # The band's midline (across offset as a function of t), to find its ends.
+    tg = t[even] / length
+    V = np.column_stack([tg * tg, tg, np.ones_like(tg)])
+    coef = np.linalg.solve(V.T @ V + 1e-9 * np.eye(3), V.T @ (0.5 * (top + bot)[even]))
+
+    def midline(tt: float) -> float:
+        x = tt / length
+        return float(coef[0] * x * x + coef[1] * x + coef[2])
+
+    # Profiles along the band through both ends: the silhouettes.
+    n_side = max(3, int(0.6 * med / step) + 1)
+    offs = (np.arange(n_side) - (n_side - 1) / 2) * (0.6 * med / max(n_side - 1, 1))
+    inside_ref = _median(np.concatenate([r_in[even], f_in[even]]))
+    back = min(0.25 * length, 1.5 * med + 3.0)
+    sl = np.arange(-back, 3 * _LEVEL_PX + 4.0 + 1e-9, _SAMPLE_PX)
+    starts, dirs, t_end = [], [], []
+    for sign in (-1.0, 1.0):
+        te = sign * 0.5 * length
+        starts.append(centre0 + te * long_dir + (midline(te) + offs)[:, None] * across)
+        dirs.append(np.tile(sign * long_dir, (n_side, 1)))
+        t_end.append(np.full(n_side, te))
+    st0, dr = np.vstack(starts), np.vstack(dirs)
+    spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
+    sprof = _sample(signal, spts - origin)
+    # The outermost band sample of each profile: the last above half the band's level.
+    above = sprof >= 0.5 * inside_ref
+    idx = np.arange(sprof.shape[1])[None, :]
+    lastin = np.where(above, idx, -1).max(axis=1)
+    okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < sprof.shape[1] - 1)
+    fp, fin, fout = _edge(sprof, np.maximum(lastin, 0), -1)
+    with np.errstate(invalid="ignore"):
+        good = okp & np.isfinite(fp) & (fin > 0.5 * inside_ref) & (fin - fout > 0.3 * fin)
+    dist = fp * _SAMPLE_PX + sl[0]
+    side_pts = st0[good] + dist[good, None] * dr[good]
+    te_all = np.concatenate(t_end)
+    end_t = te_all + np.sign(te_all) * dist
+    lo_sel, hi_sel = good[:n_side], good[n_side:]
+
+    top_pts = line[even] + top[even][:, None] * across
+    bot_pts = line[even] + bot[even][:, None] * across
+    edge_pts = np.vstack([top_pts, bot_pts, side_pts])
+    edge_kind = np.concatenate([np.full(len(top_pts), TOP, np.int8),
+                                np.full(len(bot_pts), BOTTOM, np.int8),
+                                np.full(len(side_pts), SIDE, np.int8)])
+
+    # The rectangle: its ends at the silhouettes where measured; the silhouettes'
+    # midpoints are the images of points beside the ring's centre whatever the
+    # tilt (the midline's bulge between them is not).
+    t_lo = float(np.mean(end_t[:n_side][lo_sel])) if lo_sel.any() else -0.5 * length
+    t_hi = float(np.mean(end_t[n_side:][hi_sel])) if hi_sel.any() else 0.5 * length
+    end_lo = centre0 + t_lo * long_dir + midline(t_lo) * across
+    end_hi = centre0 + t_hi * long_dir + midline(t_hi) * across
+    chord = end_hi - end_lo
+    length_px = float(np.linalg.norm(chord))
+    if length_px > 1e-6:
+        long_dir = chord / length_px
+        across = np.array([-long_dir[1], long_dir[0]])
+    else:
+        length_px = length
+    centre = 0.5 * (end_lo + end_hi)
+    hl, hw = 0.5 * length_px, 0.5 * med
+    corners = np.array([centre - hl * long_dir - hw * across, centre + hl * long_dir - hw * across,
+                        centre + hl * long_dir + hw * across, centre - hl * long_dir + hw * across])
+    angle = math.degrees(math.atan2(across[0], across[1]))
+    centroid, area = _polygon_centroid(np.vstack([top_pts, bot_pts[::-1]]))
+    return BandDetection("", camera, centre, across, length_px, med, angle, corners,
+                         area, centroid, edge_pts, edge_kind)
+
+
+def _median(x: F64) -> float:
+    """Median of a non-empty 1-D array (np.median's checks cost more than the work here)."""
+    n = len(x)
+    part = np.partition(x, [(n - 1) // 2, n // 2])
+    return 0.5 * float(part[(n - 1) // 2] + part[n // 2])
+
+
+def _polygon_centroid(poly: F64) -> tuple[F64, float]:
+    """Centroid and area of a simple polygon (K, 2)."""
+    x, y = poly[:, 0], poly[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    a = 0.5 * cross.sum()
+    if abs(a) < 1e-9:
+        return poly.mean(axis=0), 0.0
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * a), abs(a)
+
+
+# -- one view -------------------------------------------------------------------
+
+def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup],
+                settings: TrackerSettings, *, rois: Mapping[int, tuple[int, int, int, int]] | None = None,
+                expected_px: Mapping[str, F64] | None = None) -> ViewDetections:
+    """Find every marker's band in one BGR uint8 image.
+
+    rois: optional full-resolution search boxes [x0, y0, x1, y1) per group index
+    (predicted from the previous frame); a group whose bands are not all found
+    in its box is searched again in the whole frame. expected_px: optional
+    expected image position of each marker, used to tell which markers of one
+    colour a partial set of bands belongs to (else the rest pose is used).
+    """
+    check_image(image, camera)
+    base_px = camera.project(np.zeros((1, 3)))[0]
+    bands: dict[str, BandDetection] = {}
+    missing: dict[str, str] = {}
+    full: _Colours | None = None
+    step = settings.search_step_px
+    h_img, w_img = image.shape[:2]
+    for gi, group in enumerate(groups):
+        attempts: list[tuple[int, int, int, int] | None] = []
+        if rois is not None and gi in rois:
+            attempts.append(rois[gi])
+        attempts.append(None)
+        found: list[BandDetection] = []
+        rejected: list[str] = []
+        n_pixels = 0
+        for roi in attempts:
+            if roi is None:
+                if full is None:
+                    small = image if step == 1 else cv2.resize(
+                        image, (w_img // step, h_img // step), interpolation=cv2.INTER_NEAREST)
+                    full = _Colours(small, settings)
+                cands, n_pixels = _blobs(full.mask(group), step, (0, 0), settings.min_area_px)
+            else:
+                x0, y0, x1, y1 = roi
+                cands, n_pixels = _blobs(_Colours(image[y0:y1, x0:x1], settings).mask(group), 1,
+                                         (x0, y0), settings.min_area_px)
+                # A blob on the box's edge may be a band cut by the box: search the frame.
+                if any((c.box[0] <= x0 and x0 > 0) or (c.box[1] <= y0 and y0 > 0)
+                       or (c.box[2] >= x1 - 1 and x1 < w_img) or (c.box[3] >= y1 - 1 and y1 < h_img)
+                       for c in cands[: len(group.markers)]):
+                    continue
+            found, rejected = [], []
+            # Look at a few more blobs than markers: spurious ones get rejected.
+            for cand in cands[: len(group.markers) + 3]:
+                try:
+                    found.append(_measure(image, cand, group, settings, base_px, camera.name))
+                except _Rejected as why:
+                    rejected.append(str(why))
+            found = _drop_duplicates(found)
+            if len(found) >= len(group.markers):
+                break
+        assigned = _assign(found, group, camera, base_px, expected_px)
+        for m in group.markers:
+            if m.name in assigned:
+                bands[m.name] = assigned[m.name].with_marker(m.name)
+            elif found:
+                missing[m.name] = (f"only {len(found)} band(s) of its colour for "
+                                   f"{len(group.markers)} marker(s)")
+            elif rejected:
+                missing[m.name] = rejected[0] if len(set(rejected)) == 1 else (
+                    f"{rejected[0]} (and {len(rejected) - 1} other blob(s) rejected)")
+            elif n_pixels:
+                missing[m.name] = "no blob of its colour large enough"
+            else:
+                missing[m.name] = "no pixels of its colour"
+    return ViewDetections(camera.name, bands, missing)
+
+
+def _drop_duplicates(found: list[BandDetection]) -> list[BandDetection]:
+    """Two blobs measured as the same band (a band split by a highlight) count once."""
+    out: list[BandDetection] = []
+    for d in found:
+        if all(np.linalg.norm(d.centre_px - o.centre_px) > 0.5 * max(o.width_px, 1.0) for o in out):
+            out.append(d)
+    return out
+
+
+def _assign(found: list[BandDetection], group: ColourGroup, camera: Camera, base_px: F64,
+            expected_px: Mapping[str, F64] | None) -> dict[str, BandDetection]:
+    """Markers of one colour <- bands, keeping their order along the robot."""
+    n = len(group.markers)
+    if not found:
+        return {}
+    # Spurious blobs are small: keep the n largest bands.
+    found = sorted(found, key=lambda d: -d.area_px)[:n]
+
+    def dist(p: F64) -> float:
+        return float(np.linalg.norm(p - base_px)) if np.isfinite(base_px).all() else float(p[1])
+
+    found.sort(key=lambda d: dist(d.centre_px))
+    if len(found) == n:
+        return {m.name: d for m, d in zip(group.markers, found, strict=True)}
+    # Fewer bands than markers: the order-keeping choice of markers nearest where expected.
+    exp = []
+    for m in group.markers:
+        p = None if expected_px is None else expected_px.get(m.name)
+        if p is None or not np.isfinite(p).all():
+            p = camera.project(np.array([[0.0, 0.0, m.material_mm]]))[0]
+        exp.append(dist(p) if np.isfinite(p).all() else math.inf)
+    best, best_cost = None, math.inf
+    for combo in itertools.combinations(range(n), len(found)):
+        cost = sum(abs(dist(d.centre_px) - exp[i]) for d, i in zip(found, combo, strict=True))
+        if cost < best_cost:
+            best, best_cost = combo, cost
+    assert best is not None
+    return {group.markers[i].name: d for i, d in zip(best, found, strict=True)}
+
+
+def check_image(image: object, camera: Camera) -> None:
+    """Raise TrackingError unless ``image`` is an (H, W, 3) uint8 image of the camera's size."""
+    if not isinstance(image, np.ndarray):
+        raise TrackingError(f"camera {camera.name}: expected an image array, got {type(image).__name__}")
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise TrackingError(
+            f"camera {camera.name}: expected a BGR uint8 colour image (H, W, 3), got "
+            f"{image.dtype} {image.shape}")
+    w, h = camera.size_px
+    if image.shape[:2] != (h, w):
+        raise TrackingError(
+            f"camera {camera.name}: image is {image.shape[1]}x{image.shape[0]}, "
+            f"the rig says {w}x{h}")

@@ -1,0 +1,684 @@
+"""Fusing a marker's bands across calibrated views into its 3-D position and axis.
+
+Two stages:
+
+- **Linear** (the paper's method, and the refinement's starting point): the
+  band centre triangulated from its image in every view (DLT on undistorted
+  coordinates), and the axis as the intersection of the planes that each
+  view's image axis spans with its camera centre.
+- **Refined**: the band model (:mod:`ruanvision.tracking.model`: a slice of
+  the body's tube, bent with the segment, its visible outline and the joint
+  discs that may hide an edge) fitted by least squares to the sub-pixel edge
+  points of every view at once. Unknowns per marker: the centre (3), the axis
+  (2), the half-width (1: segments shorten) and the local bend (2: the two
+  edge circles of a bent segment are tilted against each other, which a
+  camera seeing the band edge-on notices at once). The residual of an edge
+  point is its signed distance, in pixels, to the boundary of the model's
+  visible region: the least of its distances to the curves that bound it
+  (edge arcs, silhouettes, disc rims), inward positive.
+
+Frames: world mm (the rig's), camera frame X_cam = R X + t, normalised
+undistorted image coordinates for the fit, residuals scaled to pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from .._types import F64
+from ..geometry.camera import Camera, triangulate
+from .model import SIDE, TOP, MarkerModel
+
+# -- linear fusion ------------------------------------------------------------
+
+def triangulate_centres(cameras: Sequence[Camera], centres_px: object) -> tuple[F64, F64]:
+    """(C, M, 2) band centres in distorted pixels (NaN = not seen) -> (M, 3) world mm
+    (NaN where fewer than two views saw it) and (M,) the number of views used."""
+    return triangulate(cameras, centres_px)
+
+
+def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: object,
+                     centres_mm: object, step_px: float = 10.0) -> F64:
+    """Axes from the planes each view's image axis spans with its camera centre.
+
+    centres_px: (C, M, 2) distorted pixels, axis_dirs: (C, M, 2) unit image
+    directions (NaN = not seen), centres_mm: (M, 3) the triangulated centres
+    (for the sign). Returns (M, 3) unit axes, world frame, oriented so that
+    they point the way the image axes do; NaN with fewer than two views. With
+    more than two views the axis is the direction closest to lying in every
+    plane (least squares on the planes' normals).
+    """
+    pc = np.asarray(centres_px, dtype=np.float64)
+    ad = np.asarray(axis_dirs, dtype=np.float64)
+    X = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 3)
+    n_cam = len(cameras)
+    if pc.shape[0] != n_cam or pc.shape != ad.shape or pc.ndim != 3 or pc.shape[2] != 2:
+        raise ValueError(f"centres_px and axis_dirs: expected ({n_cam}, M, 2), got "
+                         f"{pc.shape} and {ad.shape}")
+    M = pc.shape[1]
+    if X.shape[0] != M:
+        raise ValueError(f"centres_mm: expected ({M}, 3), got {X.shape}")
+    normals = np.full((n_cam, M, 3), np.nan)
+    for c, cam in enumerate(cameras):
+        ok = np.isfinite(pc[c]).all(axis=1) & np.isfinite(ad[c]).all(axis=1)
+        if not ok.any():
+            continue
+        a = cam.rays(pc[c][ok])
+        b = cam.rays(pc[c][ok] + step_px * ad[c][ok])
+        n = np.cross(a, b)
+        normals[c, ok] = n / np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.full((M, 3), np.nan)
+    for m in range(M):
+        N = normals[:, m]
+        N = N[np.isfinite(N).all(axis=1)]
+        if len(N) < 2:
+            continue
+        u = np.linalg.svd(N)[2][-1]
+        # Orientation: the axis must point the way the image axes do.
+        if np.isfinite(X[m]).all():
+            vote = 0.0
+            for c, cam in enumerate(cameras):
+                if np.isfinite(ad[c, m]).all():
+                    px = cam.project(np.vstack([X[m], X[m] + u]))
+                    if np.isfinite(px).all():
+                        vote += float(np.dot(px[1] - px[0], ad[c, m]))
+            if vote < 0:
+                u = -u
+        out[m] = u
+    return out
+
+
+# -- the band model, stacked over markers and views ------------------------------
+
+_ARC, _LINE = 0, 1
+_N_PAR = 8  # centre (3), axis (2), half-width, bend (2)
+_GRID = 13  # samples of each arc for the closest-point search
+_NEWTON = 3
+# Weak prior on the local bend (1/mm): a bend of this size costs one pixel^2.
+_BEND_SCALE = 0.02
+
+
+@dataclass(frozen=True)
+class ViewEdges:
+    """One marker's edge points in one view: distorted pixels (N, 2) and kinds (N,)."""
+
+    view: int  # index into the cameras
+    points_px: F64
+    kinds: np.ndarray
+
+
+@dataclass(frozen=True)
+class BandFit:
+    """A marker's refined band. ``rms_px`` over every kept edge point of every view."""
+
+    centre_mm: F64  # (3,) world
+    axis: F64  # (3,) unit, away from the base
+    half_width_mm: float
+    bend_per_mm: F64  # (3,) curvature vector at the centre (toward the centre of curvature)
+    rms_px: float
+    view_rms_px: dict[int, float]  # per view index
+    n_points: int
+    n_rejected: int
+    success: bool
+    message: str
+
+
+def _frame(u: F64) -> tuple[F64, F64]:
+    """(..., 3) unit vectors -> two unit vectors completing a right-handed frame."""
+    helper = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    return e1, np.cross(u, e1)
+
+
+class _Problem:
+    """Everything the residuals need, as flat arrays over edge points and curves.
+
+    Curves: per (marker, view) the two edge arcs, the two silhouettes and the
+    arcs of the discs next to the band. Each edge point has up to four
+    candidate boundaries (its own edge and the discs that may hide it); its
+    residual is its least inward distance over them. Residuals are always
+    computed for every point; ``active`` says which ones the fit uses.
+    """
+
+    def __init__(self, cameras: Sequence[Camera], models: Sequence[MarkerModel],
+                 edges: Sequence[Sequence[ViewEdges]], u_ref: F64) -> None:
+        self.M = len(models)
+        self.R = np.stack([c.R for c in cameras])  # (V, 3, 3)
+        self.t = np.stack([c.tvec_mm for c in cameras])  # (V, 3)
+        self.u_ref = u_ref / np.linalg.norm(u_ref, axis=1, keepdims=True)
+        self.t1, self.t2 = _frame(self.u_ref)
+        curves: list[tuple[int, int, int, float, float, float, float]] = []
+        blocks = []  # (view, marker, points_px, kinds, candidate table (3, 4))
+
+        def curve(*row: float) -> int:
+            curves.append(row)  # type: ignore[arg-type]
+            return len(curves) - 1
+
+        for m, (model, views) in enumerate(zip(models, edges, strict=True)):
+            r = model.radius_mm
+            for ve in views:
+                v = ve.view
+                top = curve(m, v, _ARC, -1.0, r, 0.0, +1.0)
+                bot = curve(m, v, _ARC, +1.0, r, 0.0, -1.0)
+                la = curve(m, v, _LINE, 0.0, r, +1.0, 0.0)
+                lb = curve(m, v, _LINE, 0.0, r, -1.0, 0.0)
+                occ_tip, occ_base = top, top
+                for o in model.occluders:
+                    # The band lies on the far side of a disc's face from the disc.
+                    if o.axial_ratio > 0:
+                        occ_tip = curve(m, v, _ARC, o.axial_ratio, o.radius_mm, 0.0, -1.0)
+                    else:
+                        occ_base = curve(m, v, _ARC, o.axial_ratio, o.radius_mm, 0.0, +1.0)
+                tip_b = bot if occ_tip == top else occ_tip
+                # Rows TOP, BOTTOM, SIDE: the boundaries that may bound such a
+                # point (repeats pad the rows).
+                table = np.array([[top, occ_base, top, top],
+                                  [bot, tip_b, bot, bot],
+                                  [la, lb, la if occ_tip == top else occ_tip,
+                                   la if occ_base == top else occ_base]], dtype=np.int64)
+                blocks.append((v, m, np.asarray(ve.points_px, dtype=np.float64).reshape(-1, 2),
+                               np.asarray(ve.kinds).astype(np.int64), table))
+        cur = np.array(curves, dtype=np.float64).reshape(-1, 7)
+        self.cur_m = cur[:, 0].astype(np.int64)
+        self.cur_v = cur[:, 1].astype(np.int64)
+        self.cur_type = cur[:, 2].astype(np.int64)
+        self.cur_k, self.cur_rho, self.cur_sign, self.cur_in = cur[:, 3], cur[:, 4], cur[:, 5], cur[:, 6]
+        # Undistort once per view. The lens's local scale (pixels per normalised
+        # unit) varies by a percent or so over a band: one value per band and view.
+        q_all: list[F64] = [np.zeros((0, 2))] * len(blocks)
+        s_all: list[F64] = [np.zeros(0)] * len(blocks)
+        for v in {b[0] for b in blocks}:
+            idx = [i for i, b in enumerate(blocks) if b[0] == v]
+            pts = np.vstack([blocks[i][2] for i in idx])
+            q = cameras[v].normalize(pts)
+            o = 0
+            for i in idx:
+                n = len(blocks[i][2])
+                q_all[i] = q[o:o + n]
+                finite = q_all[i][np.isfinite(q_all[i]).all(axis=1)]
+                centre = finite.mean(axis=0, keepdims=True) if len(finite) else np.zeros((1, 2))
+                s_all[i] = np.full(n, _px_scale(cameras[v], centre)[0])
+                o += n
+        qs, scales, pms, pvs, kinds, cands = [], [], [], [], [], []
+        for (v, m, _, kind, table), q, sc in zip(blocks, q_all, s_all, strict=True):
+            ok = np.isfinite(q).all(axis=1) & (kind >= TOP) & (kind <= SIDE)
+            qs.append(q[ok])
+            scales.append(sc[ok])
+            pms.append(np.full(int(ok.sum()), m))
+            pvs.append(np.full(int(ok.sum()), v))
+            kinds.append(kind[ok])
+            cands.append(table[kind[ok]])
+        self.q = np.vstack(qs) if qs else np.zeros((0, 2))
+        self.scale = np.concatenate(scales) if scales else np.zeros(0)
+        self.pt_m = np.concatenate(pms).astype(np.int64) if pms else np.zeros(0, np.int64)
+        self.pt_v = np.concatenate(pvs).astype(np.int64) if pvs else np.zeros(0, np.int64)
+        self.pt_kind = np.concatenate(kinds) if kinds else np.zeros(0, np.int64)
+        cand = np.vstack(cands) if cands else np.zeros((0, 4), np.int64)
+        # Distinct (point, curve) pairs, in point order; slot = a pair's column
+        # in its point's row of up to four candidates.
+        keep = np.ones(cand.shape, dtype=bool)
+        for j in range(1, 4):
+            keep[:, j] = ~(cand[:, j:j + 1] == cand[:, :j]).any(axis=1)
+        rows, cols = np.nonzero(keep)
+        self.pair_pt = rows.astype(np.int64)
+        self.pair_cur = cand[rows, cols]
+        self.pair_tau = np.zeros(len(rows))
+        self._slot = (rows, cols)
+        self._pair_of = np.zeros(cand.shape, dtype=np.int64)
+        self._pair_of[rows, cols] = np.arange(len(rows))
+        self._d4 = np.full(cand.shape, np.inf)
+        # Points are stored marker by marker: each marker's rows are a slice.
+        bounds = np.searchsorted(self.pt_m, np.arange(self.M + 1))
+        self.slices = [slice(int(bounds[m]), int(bounds[m + 1])) for m in range(self.M)]
+        self._tau_ready = False
+        self._cache_x: bytes | None = None
+        self._jac_x: bytes | None = None
+        self.active = np.ones(len(self.q), dtype=bool)
+
+    def set_active(self, active: np.ndarray) -> None:
+        """Fit only the edge points where ``active`` (N,) is true."""
+        self.active = np.asarray(active, dtype=bool).copy()
+
+    # -- geometry -----------------------------------------------------------
+    def _markers(self, x: F64) -> tuple[F64, F64, F64, F64]:
+        """(8M,) parameters -> centre, axis, bend vector (M, 3) and half-width (M,)."""
+        P = x.reshape(self.M, _N_PAR)
+        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
+        u = raw / np.sqrt(_dot(raw, raw))[:, None]
+        e1, e2 = _frame_about(u, self.t1)
+        bend = P[:, 6:7] * e1 + P[:, 7:8] * e2
+        return P[:, 0:3], u, bend, P[:, 5]
+
+    def _curves(self, x: F64) -> dict[str, F64]:
+        """Every curve (K of them) in one parametric form, camera frame:
+        ``X(tau) = A + B f(tau) + C g(tau)`` with (f, g) = (cos, sin) for arcs
+        (tau the angle from the point nearest the camera, |tau| <= beta) and
+        (0, tau) for silhouettes (tau mm along the axis); plus what the inside
+        test and the Jacobian need."""
+        c, u, bend, h = self._markers(x)
+        m, v = self.cur_m, self.cur_v
+        a = self.cur_k * h[m]  # arc length from the band centre to the curve's cross-section
+        cm, um, bm = c[m], u[m], bend[m]
+        ka = np.sqrt(_dot(bm, bm)) * a
+        s1 = a * np.sinc(ka / np.pi)  # sin(ka)/k
+        s2 = 0.5 * a * a * np.sinc(ka / (2 * np.pi)) ** 2  # (1 - cos ka)/k^2
+        Xw = cm + s1[:, None] * um + s2[:, None] * bm
+        Tw = np.cos(ka)[:, None] * um + s1[:, None] * bm
+        Tw /= np.sqrt(_dot(Tw, Tw))[:, None]
+        Rv = self.R[v]
+        Xc = np.einsum("kij,kj->ki", Rv, Xw) + self.t[v]
+        Tc = np.einsum("kij,kj->ki", Rv, Tw)
+        perp = _dot(Xc, Tc)[:, None] * Tc - Xc
+        d = np.sqrt(_dot(perp, perp))
+        n0 = perp / np.maximum(d, 1e-12)[:, None]
+        n1 = _cross(Tc, n0)
+        rho = self.cur_rho
+        beta = np.arccos(np.clip(rho / np.maximum(d, 1e-12), 0.0, 1.0))
+        arc = self.cur_type == _ARC
+        G = Xc + rho[:, None] * (np.cos(beta)[:, None] * n0
+                                 + (self.cur_sign * np.sin(beta))[:, None] * n1)
+        A = np.where(arc[:, None], Xc, G)
+        B = np.where(arc[:, None], rho[:, None] * n0, 0.0)
+        C = np.where(arc[:, None], rho[:, None] * n1, Tc)
+        zc = Xc[:, 2]
+        # Inside test weights (see _signed): arcs by the ellipse and the axis image.
+        same_side = np.where(self.cur_in * _dot(Xc, Tc) <= 0, 1.0, -1.0)
+        w1 = np.where(arc, same_side * zc / rho, 1.0)
+        w2 = np.where(arc, self.cur_in * zc, 0.0)
+        return {"A": A, "B": B, "C": C, "Tc": Tc, "pc": Xc[:, :2] / zc[:, None],
+                "bmax": np.where(arc, beta, np.inf), "arcf": arc.astype(np.float64),
+                "w1": w1, "w2": w2, "Xw": Xw, "Tw": Tw, "beta": beta, "Xc": Xc,
+                "n0": n0, "n1": n1}
+
+    @staticmethod
+    def _gather(cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
+        return {k: cur[k][ci] for k in ("A", "B", "C", "arcf", "bmax")}
+
+    @staticmethod
+    def _at(g: dict[str, F64], tau: F64) -> tuple[F64, F64, F64]:
+        """Camera-frame points, their images and the images' d/dtau."""
+        arcf = g["arcf"]
+        ct, st = np.cos(tau), np.sin(tau)
+        f = arcf * ct
+        gg = arcf * st + (1.0 - arcf) * tau
+        df = -arcf * st
+        dg = arcf * ct + (1.0 - arcf)
+        X = g["A"] + g["B"] * f[:, None] + g["C"] * gg[:, None]
+        dX = g["B"] * df[:, None] + g["C"] * dg[:, None]
+        z = X[:, 2:3]
+        m = X[:, :2] / z
+        return X, m, (dX[:, :2] - m * dX[:, 2:3]) / z
+
+    def _grid_start(self, cur: dict[str, F64], ci: np.ndarray, q: F64) -> F64:
+        """Starting curve parameters: the nearest of a few samples of each arc."""
+        g = np.linspace(-1.0, 1.0, _GRID)
+        tg = cur["beta"][:, None] * g[None, :]  # (K, G), per curve
+        pts = cur["A"][:, None] + (np.cos(tg)[..., None] * cur["B"][:, None]
+                                   + np.sin(tg)[..., None] * cur["C"][:, None])
+        img = pts[..., :2] / pts[..., 2:3]
+        diff = img[ci] - q[:, None]
+        best = np.argmin(np.einsum("ngd,ngd->ng", diff, diff), axis=1)
+        return np.where(self.cur_type[ci] == _ARC, tg[ci, best], 0.0)
+
+    def _closest(self, g: dict[str, F64], q: F64, tau: F64, steps: int
+                 ) -> tuple[F64, F64, F64, F64]:
+        """Gauss-Newton steps toward the curve point nearest each ``q``; returns the
+        parameters, the points (camera frame), their images and d/dtau there."""
+        for _ in range(steps):
+            _, m, dm = self._at(g, tau)
+            tau = tau - _dot(m - q, dm) / np.maximum(_dot(dm, dm), 1e-30)
+            tau = np.clip(tau, -g["bmax"], g["bmax"])
+        X, m, dm = self._at(g, tau)
+        return tau, X, m, dm
+
+    @staticmethod
+    def _signed(cur: dict[str, F64], ci: np.ndarray, X: F64, m: F64, dm: F64, q: F64
+                ) -> tuple[F64, F64]:
+        """Signed distance (inward positive, normalised units) and the inward normal.
+
+        Which side is inside: for a silhouette, toward the image of the band's
+        centre. For an arc, the band's region is inside the circle's image (a
+        convex ellipse around the image of the circle's centre) when the camera
+        is on the region's side of the circle's plane, else outside; where the
+        ellipse is flat (the band seen edge-on) the image of the axis settles
+        it, and the two agree wherever both are defined.
+        """
+        nrm = np.column_stack([-dm[:, 1], dm[:, 0]])
+        nrm /= np.maximum(np.sqrt(_dot(nrm, nrm)), 1e-30)[:, None]
+        Tc = cur["Tc"][ci]
+        z = X[:, 2:3]
+        t_img = (Tc[:, :2] - m * Tc[:, 2:3]) / z
+        ref = cur["w1"][ci][:, None] * (cur["pc"][ci] - m) + cur["w2"][ci][:, None] * t_img
+        nrm *= np.where(_dot(nrm, ref) < 0, -1.0, 1.0)[:, None]
+        return _dot(q - m, nrm), nrm
+
+    # -- residuals ----------------------------------------------------------
+    def residuals(self, x: F64) -> F64:
+        """Pixel residual of every edge point, in use or not (N,)."""
+        key = x.tobytes()
+        if self._cache_x == key:
+            return self._cache_r
+        cur = self._curves(x)
+        ci = self.pair_cur
+        q = self.q[self.pair_pt]
+        g = self._gather(cur, ci)
+        if not self._tau_ready:
+            tau, X, m, dm = self._closest(g, q, self._grid_start(cur, ci, q), _NEWTON)
+        else:
+            # Warm start: the distance to the tangent at last call's nearest point
+            # is right to second order, and one Newton step readies the next call.
+            tau = self.pair_tau
+            X, m, dm = self._at(g, tau)
+        self.pair_tau = np.clip(
+            tau - _dot(m - q, dm) / np.maximum(_dot(dm, dm), 1e-30),
+            -g["bmax"], g["bmax"])
+        self._tau_ready = True
+        d, nrm = self._signed(cur, ci, X, m, dm, q)
+        # The least inward distance of each point over its candidate boundaries.
+        d4 = self._d4
+        d4[self._slot] = d
+        best = np.argmin(d4, axis=1) if len(d4) else np.zeros(0, np.int64)
+        rows = np.arange(len(d4))
+        dmin = d4[rows, best]
+        chosen = self._pair_of[rows, best]
+        self._chosen = (ci[chosen], X[chosen], nrm[chosen], cur)
+        self._cache_x, self._cache_r = key, dmin * self.scale
+        return self._cache_r
+
+    def prior(self, x: F64) -> F64:
+        """(2M,) the bend prior's residuals."""
+        return x.reshape(self.M, _N_PAR)[:, 6:8].reshape(-1) / _BEND_SCALE
+
+    def local_jacobian(self, x: F64) -> tuple[F64, np.ndarray]:
+        """d(point residual)/d(its marker's 8 parameters): (N, 8), and each row's marker.
+
+        Analytic, with every point's curve parameter held (a point sliding along
+        its curve leaves its distance unchanged to first order) and the band's
+        cross-sections moving rigidly; bend terms to first order in the bend.
+        """
+        key = x.tobytes()
+        if self._jac_x == key:
+            return self._jac
+        self.residuals(x)
+        ci, X, nrm, cur = self._chosen
+        scale = self.scale
+        z = X[:, 2]
+        mx, my = X[:, 0] / z, X[:, 1] / z
+        gcam = np.column_stack([nrm[:, 0] / z, nrm[:, 1] / z,
+                                -(nrm[:, 0] * mx + nrm[:, 1] * my) / z])
+        v = self.cur_v[ci]
+        Rv = self.R[v]
+        gw = np.einsum("nji,nj->ni", Rv, gcam)  # world-frame gradient of the distance
+        Xw = np.einsum("nji,nj->ni", Rv, X - self.t[v])
+        pm = self.cur_m[ci]
+        c, u, bend, h = self._markers(x)
+        omega, e = self._rates(x)
+        J = np.empty((len(ci), _N_PAR))
+        J[:, 0:3] = gw
+        dxg = _cross(Xw - c[pm], gw)
+        J[:, 3] = _dot(omega[pm, 0], dxg)
+        J[:, 4] = _dot(omega[pm, 1], dxg)
+        ratio = np.where(self.cur_type[ci] == _ARC, self.cur_k[ci], 0.0)
+        a = ratio * h[pm]
+        Ta = cur["Tw"][ci]
+        rel = _cross(Xw - cur["Xw"][ci], gw)
+        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(Ta, bend[pm]), rel))
+        ue = _cross(u[pm][:, None, :], e[pm])  # (N, 2, 3)
+        J[:, 6:8] = 0.5 * (a * a)[:, None] * np.einsum("nd,njd->nj", gw, e[pm]) + a[:, None] * \
+            np.einsum("njd,nd->nj", ue, rel)
+        J *= -scale[:, None]
+        self._jac_x, self._jac = key, (J, pm)
+        return self._jac
+
+    def active_residuals(self, x: F64) -> F64:
+        """Residuals of the points in use, then the bend prior: for scipy."""
+        return np.concatenate([self.residuals(x)[self.active], self.prior(x)])
+
+    def active_jacobian(self, x: F64) -> F64:
+        """The full Jacobian (N_active + 2M, 8M) of :meth:`active_residuals`."""
+        Jl, pm = self.local_jacobian(x)
+        Jl, pm = Jl[self.active], pm[self.active]
+        n = len(Jl)
+        J = np.zeros((n + 2 * self.M, self.M * _N_PAR))
+        cols = pm[:, None] * _N_PAR + np.arange(_N_PAR)[None, :]
+        J[np.arange(n)[:, None], cols] = Jl
+        for mk in range(self.M):
+            J[n + 2 * mk, mk * _N_PAR + 6] = 1.0 / _BEND_SCALE
+            J[n + 2 * mk + 1, mk * _N_PAR + 7] = 1.0 / _BEND_SCALE
+        return J
+
+    def _rates(self, x: F64) -> tuple[F64, F64]:
+        """Per marker: the angular velocity of the axis per unit of each axis
+        parameter (M, 2, 3), and the bend frame (M, 2, 3)."""
+        P = x.reshape(self.M, _N_PAR)
+        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
+        norm = np.sqrt(_dot(raw, raw))[:, None]
+        u = raw / norm
+        omega = []
+        for t in (self.t1, self.t2):
+            du = (t - _dot(t, u)[:, None] * u) / norm
+            omega.append(_cross(u, du))
+        e1, e2 = _frame_about(u, self.t1)
+        return np.stack(omega, axis=1), np.stack([e1, e2], axis=1)
+
+    def solution(self, x: F64) -> tuple[F64, F64, F64, F64]:
+        return self._markers(x)
+
+
+def _cross(a: F64, b: F64) -> F64:
+    """Cross product over the last axis (np.cross is slow on small arrays)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def _dot(a: F64, b: F64) -> F64:
+    """Dot product over the last axis (np.sum(a * b, axis=-1) is three times slower)."""
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _frame_about(u: F64, t1: F64) -> tuple[F64, F64]:
+    """A frame perpendicular to ``u`` whose first vector follows the reference ``t1``."""
+    e1 = t1 - _dot(t1, u)[..., None] * u
+    e1 = e1 / np.sqrt(_dot(e1, e1))[..., None]
+    return e1, _cross(u, e1)
+
+
+def _px_scale(camera: Camera, q: F64) -> F64:
+    """(N,) pixels per unit of normalised coordinates at each point (the lens's local scale)."""
+    if len(q) == 0:
+        return np.zeros(0)
+    eps = 1e-4
+    pts = np.vstack([q, q + [eps, 0.0], q + [0.0, eps]])
+    pts3 = np.column_stack([pts, np.ones(len(pts))]).reshape(-1, 1, 3)
+    px, _ = cv2.projectPoints(pts3, np.zeros(3), np.zeros(3), camera.K, camera.dist)
+    px = px.reshape(3, len(q), 2)
+    jx = (px[1] - px[0]) / eps
+    jy = (px[2] - px[0]) / eps
+    return np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+
+
+def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
+                 edges: Sequence[Sequence[ViewEdges]], centres_mm: object, axes: object, *,
+                 half_widths_mm: object | None = None, bends_per_mm: object | None = None,
+                 max_iterations: int = 40, reject_sigma: float = 3.5,
+                 solver: str = "lm", warm_start: bool = False) -> list[BandFit]:
+    """Fit every marker's band model to its edge points in all views at once.
+
+    models, edges: one entry per marker (each with two or more views);
+    centres_mm, axes: (M, 3) starting values (world frame), and optionally the
+    half-widths (M,) mm (else the models') and bend vectors (M, 3) 1/mm (else
+    straight), as a previous frame's fit gives them. Edge points whose
+    residual exceeds ``reject_sigma`` robust standard deviations (and 0.3 px)
+    are dropped once the fit has settled (at once with ``warm_start``: the
+    start is a previous frame's fit), and the fit carried on without them.
+
+    ``solver`` "lm" is a Levenberg-Marquardt on the markers' independent 8x8
+    blocks, one residual and one Jacobian evaluation per iteration; "scipy"
+    runs ``scipy.optimize.least_squares`` (MINPACK's LM) on the same
+    residuals, the reference the first is tested against (slower: it asks
+    for twice the evaluations).
+    """
+    M = len(models)
+    if M == 0:
+        return []
+    c0 = np.asarray(centres_mm, dtype=np.float64).reshape(M, 3)
+    u0 = np.asarray(axes, dtype=np.float64).reshape(M, 3)
+    if not (np.isfinite(c0).all() and np.isfinite(u0).all()):
+        raise ValueError("refine_bands: starting centres and axes must be finite")
+    if len(edges) != M:
+        raise ValueError(f"refine_bands: {M} models but {len(edges)} edge sets")
+    prob = _Problem(cameras, models, edges, u0)
+    x0 = np.zeros((M, _N_PAR))
+    x0[:, :3] = c0
+    x0[:, 5] = ([m.half_width_mm for m in models] if half_widths_mm is None
+                else np.asarray(half_widths_mm, dtype=np.float64).reshape(M))
+    if bends_per_mm is not None:
+        b = np.asarray(bends_per_mm, dtype=np.float64).reshape(M, 3)
+        x0[:, 6] = _dot(b, prob.t1)
+        x0[:, 7] = _dot(b, prob.t2)
+    if solver == "lm":
+        x, ok, msg = _levenberg_marquardt(prob, x0.reshape(-1), max_iterations, reject_sigma,
+                                          warm=warm_start)
+    elif solver == "scipy":
+        x, ok, msg = _scipy(prob, x0.reshape(-1), max_iterations, reject_sigma)
+    else:
+        raise ValueError(f"refine_bands: unknown solver {solver!r}")
+    r = prob.residuals(x)
+    c, u, bend, h = prob.solution(x)
+    out = []
+    for m in range(M):
+        mine = (prob.pt_m == m) & prob.active
+        rms = float(np.sqrt(np.mean(r[mine] ** 2))) if mine.any() else math.nan
+        per_view = {}
+        for v in np.unique(prob.pt_v[mine]):
+            sel = mine & (prob.pt_v == v)
+            per_view[int(v)] = float(np.sqrt(np.mean(r[sel] ** 2)))
+        n_all = int((prob.pt_m == m).sum())
+        enough = int(mine.sum()) >= 2 * _N_PAR
+        out.append(BandFit(c[m].copy(), u[m].copy(), float(h[m]), bend[m].copy(), rms, per_view,
+                           int(mine.sum()), n_all - int(mine.sum()), bool(ok[m]) and enough,
+                           msg[m] if enough else "too few edge points"))
+    return out
+
+
+def _outliers(prob: _Problem, x: F64, reject_sigma: float) -> np.ndarray:
+    """(N,) the points to keep: within ``reject_sigma`` robust sigmas of the fit."""
+    r = prob.residuals(x)
+    keep = np.ones(len(r), dtype=bool)
+    for m in range(prob.M):
+        mine = prob.pt_m == m
+        if mine.any():
+            sigma = 1.4826 * float(np.median(np.abs(r[mine])))
+            keep[mine] = np.abs(r[mine]) <= max(reject_sigma * sigma, 0.3)
+    return keep
+
+
+def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_sigma: float,
+                         warm: bool = False) -> tuple[F64, list[bool], list[str]]:
+    """Damped Gauss-Newton, one damping factor per marker (their blocks are
+    independent). A marker has converged when a step moves its centre and
+    width by under 2 um and its axis by under 2e-5 rad (a thousandth of a
+    degree: far below what the images can tell), or the cost stops falling."""
+    M = prob.M
+    x = x0.copy()
+    lam = np.full(M, 1e-3)
+    prior_w = 1.0 / _BEND_SCALE
+    done = np.zeros(M, dtype=bool)
+    rejected = False
+
+    def costs(r: F64, xv: F64) -> F64:
+        c = np.bincount(prob.pt_m, weights=np.where(prob.active, r * r, 0.0), minlength=M)
+        return c + np.sum((xv.reshape(M, _N_PAR)[:, 6:8] * prior_w) ** 2, axis=1)
+
+    r = prob.residuals(x)
+    if warm:
+        # Started at a previous frame's minimum: the outliers show already.
+        rejected = True
+        keep = _outliers(prob, x, reject_sigma)
+        if keep.sum() >= 2 * _N_PAR:
+            prob.set_active(keep)
+    cost = costs(r, x)
+    it = 0
+    for it in range(max_iterations):
+        J, pm = prob.local_jacobian(x)
+        r_pts = np.where(prob.active, r, 0.0)
+        step = np.zeros((M, _N_PAR))
+        P = x.reshape(M, _N_PAR)
+        for m, sl in enumerate(prob.slices):
+            if done[m]:
+                continue
+            Jm = J[sl][prob.active[sl]]
+            H = Jm.T @ Jm
+            g = Jm.T @ r_pts[sl][prob.active[sl]]
+            H[6, 6] += prior_w**2
+            H[7, 7] += prior_w**2
+            g[6:8] += prior_w**2 * P[m, 6:8]
+            H[np.diag_indices(_N_PAR)] *= 1.0 + lam[m]
+            try:
+                step[m] = -np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                done[m] = True
+        x_try = x + step.reshape(-1)
+        r_try = prob.residuals(x_try)
+        cost_try = costs(r_try, x_try)
+        better = (cost_try <= cost) & ~done
+        # Accepted markers take their step; the others keep theirs (their
+        # residuals do not depend on another marker's parameters).
+        x_new = np.where(np.repeat(better, _N_PAR), x_try, x)
+        small = ((np.abs(step[:, [0, 1, 2, 5]]).max(axis=1) < 2e-3)
+                 & (np.abs(step[:, 3:5]).max(axis=1) < 2e-5))
+        flat = better & (cost - cost_try <= 1e-7 * np.maximum(cost, 1e-12))
+        lam = np.where(better, lam / 3.0, lam * 5.0)
+        # A small step ends a marker's fit whether or not it lowered the cost
+        # (near the minimum the cost is flat to rounding).
+        done |= small | flat | (lam > 1e8)
+        r = r_try if better.all() else prob.residuals(x_new)
+        x = x_new
+        cost = costs(r, x)
+        settled = done | (np.abs(step[:, :3]).max(axis=1) < 0.05)
+        if not rejected and (settled.all() or it == 2):
+            # Near the minimum: drop the outliers once and carry on without them.
+            rejected = True
+            keep = _outliers(prob, x, reject_sigma)
+            if not keep.all():
+                prob.set_active(keep)
+                cost = costs(r, x)
+                done[:] = False
+                lam[:] = 1e-3
+        if done.all():
+            break
+    ok = [bool(lam[m] <= 1e8) for m in range(M)]
+    msg = ["converged" if ok[m] else "no step lowers the misfit" for m in range(M)]
+    if not done.all():
+        msg = [f"stopped after {it + 1} iterations" if not done[m] else msg[m] for m in range(M)]
+    return x, ok, msg
+
+
+def _scipy(prob: _Problem, x0: F64, max_iterations: int, reject_sigma: float
+           ) -> tuple[F64, list[bool], list[str]]:
+    x = x0
+    sol = None
+    for _round in range(2):
+        sol = least_squares(prob.active_residuals, x, jac=prob.active_jacobian, method="lm",
+                            max_nfev=max_iterations * (_N_PAR * prob.M + 1),
+                            xtol=1e-10, ftol=1e-10)
+        x = sol.x
+        if _round == 1:
+            break
+        keep = _outliers(prob, x, reject_sigma)
+        if keep.all():
+            break
+        prob.set_active(keep)
+    assert sol is not None
+    return x, [bool(sol.success)] * prob.M, [str(sol.message)] * prob.M

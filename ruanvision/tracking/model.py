@@ -1,0 +1,195 @@
+"""The ring band as a 3-D object, and what a camera sees of it.
+
+A band is a slice of the body's cylinder: radius ``radius_mm``, centre ``c``
+(the backbone point at the band's centre, world mm), axis ``u`` (unit, away
+from the base) and half-width ``h`` along ``u``. Its two edges are circles of
+radius ``radius_mm`` centred at ``c -/+ h u`` (the *top* edge toward the base,
+the *bottom* edge away from it).
+
+From a camera only the near half of the slice is visible: the surface whose
+outward normal faces the camera. Its image is bounded by the near arcs of the
+two edge circles and by the two silhouette generators (the lines of the
+cylinder where the viewing rays graze it). That is why a band's image centroid
+is not the image of ``c`` once the band tilts toward or away from a camera.
+
+The joint discs (PLA, a little wider than the body) sit next to some bands; a
+disc's face toward the band is a circle of radius ``disc radius`` that, seen
+from the disc's side, hides the adjacent band edge (:class:`MarkerModel`
+lists them as *occluders*).
+
+Positions in mm (world frame unless a name says ``_cam``), images in pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .._types import F64
+from ..geometry.camera import Camera
+from ..rig import Rig
+from ..settings import TrackerSettings
+
+#: Edge point kinds, as BandDetection.edge_kind stores them.
+TOP, BOTTOM, SIDE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """A joint disc's face next to a band: the circle ``axial_ratio * h`` along the
+    band's axis from its centre (``h`` the band's half-width: the disc's offset
+    shrinks with the segment), of radius ``radius_mm``."""
+
+    axial_ratio: float  # > 1: on the tip side of the band; < -1: on the base side
+    radius_mm: float
+
+
+@dataclass(frozen=True)
+class MarkerModel:
+    """What the tracker knows of one ring marker before it sees it."""
+
+    name: str
+    index: int  # position in the rig's marker list
+    color_rgb: tuple[int, int, int]
+    radius_mm: float  # the body's radius: the band is flush with it
+    half_width_mm: float  # width_mm / 2 at rest
+    material_mm: float  # rest arc length from the robot's base to the band centre
+    occluders: tuple[Occluder, ...]
+
+
+def marker_models(rig: Rig, settings: TrackerSettings | None = None) -> tuple[MarkerModel, ...]:
+    """One :class:`MarkerModel` per rig marker, in rig order, with the joint discs
+    within reach of each band (a disc farther than four overhangs away can hide
+    nothing short of grazing views)."""
+    s = settings if settings is not None else rig.tracker
+    robot = rig.robot
+    radius = robot.diameter_mm / 2.0
+    ends = np.cumsum(robot.segment_lengths_mm)
+    t = s.disc_thickness_mm
+    discs: list[tuple[float, float]] = []  # material [start, end] of every disc
+    if s.disc_overhang_mm > 0 and t > 0:
+        for k, e in enumerate(ends):
+            last = k == len(ends) - 1
+            discs.append((e - t, e) if last else (e - t / 2, e + t / 2))
+    out = []
+    for i, m in enumerate(rig.markers):
+        centre = robot.segment_base_mm(m.segment) + m.at_mm
+        h = m.width_mm / 2.0
+        reach = 4.0 * s.disc_overhang_mm
+        occ = []
+        tip_side = [d0 for d0, _ in discs if d0 >= centre + h - 1e-9 and d0 - (centre + h) <= reach]
+        if tip_side:
+            occ.append(Occluder(float(min(tip_side) - centre) / h, radius + s.disc_overhang_mm))
+        base_side = [d1 for _, d1 in discs if d1 <= centre - h + 1e-9 and (centre - h) - d1 <= reach]
+        if base_side:
+            occ.append(Occluder(float(max(base_side) - centre) / h, radius + s.disc_overhang_mm))
+        out.append(MarkerModel(m.name, i, m.color_rgb, radius, h, centre, tuple(occ)))
+    return tuple(out)
+
+
+def near_arc_frame(centre_cam: F64, axis_cam: F64, radius_mm: F64) -> tuple[F64, F64, F64]:
+    """The visible half of circles, in the camera frame.
+
+    centre_cam, axis_cam: (N, 3) circle centres (camera frame, mm) and unit
+    normals; radius_mm: (N,). Returns n0, n1 (N, 3) and beta (N,) rad: the
+    circle's points ``centre + r (cos a n0 + sin a n1)`` with ``|a| < beta``
+    face the camera (n0 points from the axis toward the camera centre) and
+    ``a = +-beta`` are the silhouette generators of the cylinder through it.
+    """
+    to_eye = -np.asarray(centre_cam, dtype=np.float64)
+    u = np.asarray(axis_cam, dtype=np.float64)
+    perp = to_eye - np.einsum("ij,ij->i", to_eye, u)[:, None] * u
+    d = np.linalg.norm(perp, axis=1)
+    n0 = perp / np.maximum(d, 1e-12)[:, None]
+    n1 = np.cross(u, n0)
+    # A camera inside the cylinder (d < r) sees no silhouette: clip to a half circle.
+    beta = np.arccos(np.clip(np.asarray(radius_mm) / np.maximum(d, 1e-12), 0.0, 1.0))
+    return n0, n1, beta
+
+
+def band_curves_mm(camera: Camera, centre_mm: object, axis: object, radius_mm: float,
+                   half_width_mm: float, n_arc: int = 121) -> dict[str, F64]:
+    """3-D points of the visible outline of one band seen by ``camera``.
+
+    Returns world-frame (K, 3) arrays: ``top`` and ``bottom`` (the near arcs of
+    the edge circles, from one silhouette to the other) and ``side_a``,
+    ``side_b`` (the two silhouette generators, top to bottom). Occluders are
+    not considered.
+    """
+    c = np.asarray(centre_mm, dtype=np.float64).reshape(3)
+    u = np.asarray(axis, dtype=np.float64).reshape(3)
+    u = u / np.linalg.norm(u)
+    R = camera.R
+    out: dict[str, F64] = {}
+    ends = {}
+    for name, a in (("top", -half_width_mm), ("bottom", half_width_mm)):
+        cc = R @ (c + a * u) + camera.tvec_mm
+        n0, n1, beta = near_arc_frame(cc[None], (R @ u)[None], np.array([radius_mm]))
+        ang = np.linspace(-beta[0], beta[0], n_arc)
+        pts_cam = cc + radius_mm * (np.cos(ang)[:, None] * n0 + np.sin(ang)[:, None] * n1)
+        out[name] = (pts_cam - camera.tvec_mm) @ R  # back to world: R^T (X - t)
+        ends[name] = out[name][[0, -1]]
+    s = np.linspace(0.0, 1.0, 25)[:, None]
+    out["side_a"] = ends["top"][0] + s * (ends["bottom"][0] - ends["top"][0])
+    out["side_b"] = ends["top"][1] + s * (ends["bottom"][1] - ends["top"][1])
+    return out
+
+
+def band_outline_px(camera: Camera, centre_mm: object, axis: object, radius_mm: float,
+                    half_width_mm: float, n_arc: int = 121) -> F64:
+    """(K, 2) distorted pixels: the closed outline of the band's visible part
+    (top arc, one silhouette, bottom arc reversed, the other silhouette)."""
+    cur = band_curves_mm(camera, centre_mm, axis, radius_mm, half_width_mm, n_arc)
+    loop = np.vstack([cur["top"], cur["side_b"], cur["bottom"][::-1], cur["side_a"][::-1]])
+    return camera.project(loop)
+
+
+def band_box_px(camera: Camera, centre_mm: object, axis: object, radius_mm: float,
+                half_width_mm: float) -> F64:
+    """(4,) [x0, y0, x1, y1] pixel bounds of a band's whole slice (both edge
+    circles, far halves included) in ``camera``; NaN if any of it is behind."""
+    c = np.asarray(centre_mm, dtype=np.float64).reshape(3)
+    u = np.asarray(axis, dtype=np.float64).reshape(3)
+    u = u / math.sqrt(float(u @ u))
+    e1 = np.array([u[1], -u[0], 0.0]) if abs(u[2]) < 0.9 else np.array([0.0, u[2], -u[1]])
+    e1 /= math.sqrt(float(e1 @ e1))
+    e2 = np.array([u[1] * e1[2] - u[2] * e1[1], u[2] * e1[0] - u[0] * e1[2],
+                   u[0] * e1[1] - u[1] * e1[0]])
+    ring = radius_mm * (_COS16[:, None] * e1 + _SIN16[:, None] * e2)
+    pts = np.vstack([c - half_width_mm * u + ring, c + half_width_mm * u + ring])
+    cam_z = (pts - camera.center_mm) @ camera.optical_axis
+    if not (cam_z > 1e-6).all():
+        return np.full(4, np.nan)
+    px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), camera.rvec, camera.tvec_mm, camera.K,
+                              camera.dist)
+    px = px.reshape(-1, 2)
+    # The 16-gon's sides cut inside the circle by r (1 - cos(pi/16)): under 2 %.
+    pad = 0.02 * 0.5 * float(np.ptp(px[:, 0]) + np.ptp(px[:, 1]))
+    return np.concatenate([px.min(axis=0) - pad, px.max(axis=0) + pad])
+
+
+_ANG16 = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+_COS16, _SIN16 = np.cos(_ANG16), np.sin(_ANG16)
+
+
+def polyline_distance_px(points_px: object, polyline_px: object) -> F64:
+    """(N,) distance of each point to a polyline (K, 2) (closed or not, as given)."""
+    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    poly = np.asarray(polyline_px, dtype=np.float64).reshape(-1, 2)
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.einsum("nkd,kd->nk", p[:, None, :] - a[None], ab) / np.maximum(
+        np.einsum("kd,kd->k", ab, ab), 1e-18)
+    t = np.clip(t, 0.0, 1.0)
+    foot = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(p[:, None, :] - foot, axis=2).min(axis=1)
+
+
+def rest_pose(models: Sequence[MarkerModel]) -> tuple[F64, F64]:
+    """(M, 3) positions and axes of the markers on the straight robot at rest."""
+    pos = np.array([[0.0, 0.0, m.material_mm] for m in models]).reshape(-1, 3)
+    return pos, np.tile([0.0, 0.0, 1.0], (len(models), 1))
