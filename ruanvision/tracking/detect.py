@@ -248,6 +248,36 @@ def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
     return pos, inside, outside
 
 
+def _edge_peak(prof: F64, at: np.ndarray) -> tuple[F64, F64, F64]:
+    """Sub-pixel position of the steepest fall near sample ``at`` of each profile.
+
+    For silhouettes: a band darkens (or brightens) toward its limb, where its
+    surface turns away from the camera, roughly as the square root of the
+    distance to the limb, so no level read inside stands for the level at the
+    edge and a half-way crossing lands up to a pixel inside. The steepest
+    gradient of the blurred step moves far less (parabola through the three
+    gradient samples around the steepest one). Returns positions (samples;
+    NaN where none), and the levels ``_LEVEL_PX`` inside and outside.
+    """
+    P, S = prof.shape
+    k = int(round(_LEVEL_PX / _SAMPLE_PX))
+    rows = np.arange(P)
+    grad = prof[:, 1:] - prof[:, :-1]  # grad[:, i] lies at sample i + 0.5
+    win = np.minimum(np.maximum(at[:, None] + np.arange(-k, k + 1)[None, :], 1), S - 3)
+    g = grad[rows[:, None], win]
+    j = np.argmin(g, axis=1)
+    c = win[rows, j]
+    a, b, d = grad[rows, c - 1], grad[rows, c], grad[rows, c + 1]
+    den = a - 2.0 * b + d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        off = np.where((den > 0) & (b < 0), 0.5 * (a - d) / den, np.nan)
+    pos = np.where(np.abs(off) <= 1.0, c + 0.5 + off, np.nan)
+    ci = np.nan_to_num(pos, nan=0.0).astype(np.int64)
+    inside = prof[rows, np.minimum(np.maximum(ci - k, 0), S - 1)]
+    outside = prof[rows, np.minimum(np.maximum(ci + k + 1, 0), S - 1)]
+    return pos, inside, outside
+
+
 def _runs(prof: F64) -> tuple[np.ndarray, np.ndarray]:
     """Per profile: first and last sample of the run above half-height that
     holds the profile's peak; -1 where the run reaches the profile's end (the
@@ -348,33 +378,40 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         x = tt / length
         return float(coef[0] * x * x + coef[1] * x + coef[2])
 
-    # Profiles along the band through both ends: the silhouettes.
-    n_side = max(3, int(0.6 * med / step) + 1)
+    # Profiles along the band through both ends: the silhouettes. Seen far from
+    # edge-on, a band is a crescent whose ends are slivers with no silhouette to
+    # speak of; its arcs then pin it down alone.
+    sagitta = 0.25 * abs(float(coef[0]))
+    n_side = 0 if sagitta > 0.5 * med else max(3, int(0.6 * med / step) + 1)
     offs = (np.arange(n_side) - (n_side - 1) / 2) * (0.6 * med / max(n_side - 1, 1))
     inside_ref = _median(np.concatenate([r_in[even], f_in[even]]))
-    back = min(0.25 * length, 1.5 * med + 3.0)
-    sl = np.arange(-back, 3 * _LEVEL_PX + 4.0 + 1e-9, _SAMPLE_PX)
-    starts, dirs, t_end = [], [], []
-    for sign in (-1.0, 1.0):
-        te = sign * 0.5 * length
-        starts.append(centre0 + te * long_dir + (midline(te) + offs)[:, None] * across)
-        dirs.append(np.tile(sign * long_dir, (n_side, 1)))
-        t_end.append(np.full(n_side, te))
-    st0, dr = np.vstack(starts), np.vstack(dirs)
-    spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-    sprof = _sample(signal, spts - origin)
-    # The outermost band sample of each profile: the last above half the band's level.
-    above = sprof >= 0.5 * inside_ref
-    idx = np.arange(sprof.shape[1])[None, :]
-    lastin = np.where(above, idx, -1).max(axis=1)
-    okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < sprof.shape[1] - 1)
-    fp, fin, fout = _edge(sprof, np.maximum(lastin, 0), -1)
-    with np.errstate(invalid="ignore"):
-        good = okp & np.isfinite(fp) & (fin > 0.5 * inside_ref) & (fin - fout > 0.3 * fin)
-    dist = fp * _SAMPLE_PX + sl[0]
-    side_pts = st0[good] + dist[good, None] * dr[good]
-    te_all = np.concatenate(t_end)
-    end_t = te_all + np.sign(te_all) * dist
+    side_pts = np.zeros((0, 2))
+    end_t = np.zeros(0)
+    good = np.zeros(0, dtype=bool)
+    if n_side:
+        back = min(0.25 * length, 1.5 * med + 3.0)
+        sl = np.arange(-back, 3 * _LEVEL_PX + 4.0 + 1e-9, _SAMPLE_PX)
+        starts, dirs, t_end = [], [], []
+        for sign in (-1.0, 1.0):
+            te = sign * 0.5 * length
+            starts.append(centre0 + te * long_dir + (midline(te) + offs)[:, None] * across)
+            dirs.append(np.tile(sign * long_dir, (n_side, 1)))
+            t_end.append(np.full(n_side, te))
+        st0, dr = np.vstack(starts), np.vstack(dirs)
+        spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
+        sprof = _sample(signal, spts - origin)
+        # The outermost band sample of each profile: the last above half the band's level.
+        above = sprof >= 0.5 * inside_ref
+        idx = np.arange(sprof.shape[1])[None, :]
+        lastin = np.where(above, idx, -1).max(axis=1)
+        okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < sprof.shape[1] - 1)
+        fp, fin, fout = _edge_peak(sprof, np.maximum(lastin, 0))
+        with np.errstate(invalid="ignore"):
+            good = okp & np.isfinite(fp) & (fin > 0.5 * inside_ref) & (fin - fout > 0.3 * fin)
+        dist = fp * _SAMPLE_PX + sl[0]
+        side_pts = st0[good] + dist[good, None] * dr[good]
+        te_all = np.concatenate(t_end)
+        end_t = te_all + np.sign(te_all) * dist
     lo_sel, hi_sel = good[:n_side], good[n_side:]
 
     top_pts = line[even] + top[even][:, None] * across

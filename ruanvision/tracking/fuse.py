@@ -102,6 +102,8 @@ _GRID = 13  # samples of each arc for the closest-point search
 _NEWTON = 3
 # Weak prior on the local bend (1/mm): a bend of this size costs one pixel^2.
 _BEND_SCALE = 0.02
+# Edge points further off the model than this (px) count linearly, not squared.
+_HUBER_PX = 0.3
 
 
 @dataclass(frozen=True)
@@ -523,11 +525,13 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
     are dropped once the fit has settled (at once with ``warm_start``: the
     start is a previous frame's fit), and the fit carried on without them.
 
-    ``solver`` "lm" is a Levenberg-Marquardt on the markers' independent 8x8
-    blocks, one residual and one Jacobian evaluation per iteration; "scipy"
-    runs ``scipy.optimize.least_squares`` (MINPACK's LM) on the same
-    residuals, the reference the first is tested against (slower: it asks
-    for twice the evaluations).
+    The cost is Huber's (squares up to 0.3 px, linear beyond) plus a weak
+    prior on the bend. ``solver`` "lm" is a Levenberg-Marquardt, iteratively
+    reweighted, on the markers' independent 8x8 blocks, one residual and one
+    Jacobian evaluation per iteration; "scipy" runs
+    ``scipy.optimize.least_squares`` (trust-region reflective, the same Huber
+    loss) on the same residuals: the reference the first is tested against,
+    three to five times slower.
     """
     M = len(models)
     if M == 0:
@@ -598,7 +602,9 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
     rejected = False
 
     def costs(r: F64, xv: F64) -> F64:
-        c = np.bincount(prob.pt_m, weights=np.where(prob.active, r * r, 0.0), minlength=M)
+        a = np.abs(r)
+        rho = np.where(a <= _HUBER_PX, r * r, 2.0 * _HUBER_PX * a - _HUBER_PX**2)
+        c = np.bincount(prob.pt_m, weights=np.where(prob.active, rho, 0.0), minlength=M)
         return c + np.sum((xv.reshape(M, _N_PAR)[:, 6:8] * prior_w) ** 2, axis=1)
 
     r = prob.residuals(x)
@@ -611,16 +617,19 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
     cost = costs(r, x)
     it = 0
     for it in range(max_iterations):
-        J, pm = prob.local_jacobian(x)
-        r_pts = np.where(prob.active, r, 0.0)
+        J, _ = prob.local_jacobian(x)
+        # Huber weights (iteratively reweighted): a few stray edge points must
+        # not drag the band off the others before the outliers are dropped.
+        a = np.abs(r)
+        w = np.where(prob.active, np.where(a <= _HUBER_PX, 1.0, _HUBER_PX / np.maximum(a, 1e-12)), 0.0)
         step = np.zeros((M, _N_PAR))
         P = x.reshape(M, _N_PAR)
         for m, sl in enumerate(prob.slices):
             if done[m]:
                 continue
-            Jm = J[sl][prob.active[sl]]
-            H = Jm.T @ Jm
-            g = Jm.T @ r_pts[sl][prob.active[sl]]
+            Jm, wm = J[sl], w[sl]
+            H = Jm.T @ (Jm * wm[:, None])
+            g = Jm.T @ (wm * r[sl])
             H[6, 6] += prior_w**2
             H[7, 7] += prior_w**2
             g[6:8] += prior_w**2 * P[m, 6:8]
@@ -665,14 +674,34 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
     return x, ok, msg
 
 
+class _ScipyHuber:
+    """scipy's loss callable: Huber on the edge residuals, plain squares on the bend prior."""
+
+    def __init__(self, prob: _Problem) -> None:
+        self.prob = prob
+
+    def __call__(self, z: F64) -> F64:
+        n = int(self.prob.active.sum())
+        k2 = _HUBER_PX**2
+        out = np.empty((3, len(z)))
+        out[0], out[1], out[2] = z, 1.0, 0.0
+        e = z[:n]
+        big = e > k2
+        root = np.sqrt(np.where(big, e, 1.0))
+        out[0, :n] = np.where(big, 2.0 * _HUBER_PX * root - k2, e)
+        out[1, :n] = np.where(big, _HUBER_PX / root, 1.0)
+        out[2, :n] = np.where(big, -0.5 * _HUBER_PX / (root * np.where(big, e, 1.0)), 0.0)
+        return out
+
+
 def _scipy(prob: _Problem, x0: F64, max_iterations: int, reject_sigma: float
            ) -> tuple[F64, list[bool], list[str]]:
     x = x0
     sol = None
     for _round in range(2):
-        sol = least_squares(prob.active_residuals, x, jac=prob.active_jacobian, method="lm",
-                            max_nfev=max_iterations * (_N_PAR * prob.M + 1),
-                            xtol=1e-10, ftol=1e-10)
+        sol = least_squares(prob.active_residuals, x, jac=prob.active_jacobian, method="trf",
+                            loss=_ScipyHuber(prob), max_nfev=max_iterations * (_N_PAR * prob.M + 1),
+                            xtol=1e-10, ftol=1e-10, gtol=1e-10)
         x = sol.x
         if _round == 1:
             break
