@@ -21,6 +21,7 @@ from .errors import RuanvisionError
 COMMAND_MODULES = (
     "ruanvision.commands.campaign",
     "ruanvision.commands.dataset",
+    "ruanvision.commands.track",
     "ruanvision.commands.predict",
     "ruanvision.commands.report",
     "ruanvision.commands.review",

@@ -178,7 +178,7 @@ class TrackerSettings:
     search_step_px: int = setting(
         2, "subsampling of the full-frame colour search (1 = every pixel)", minimum=1, maximum=8)
     profile_step_px: float = setting(
-        1.5, "spacing of the sub-pixel edge profiles along a band", minimum=0.5, maximum=8.0)
+        2.5, "spacing of the sub-pixel edge profiles along a band", minimum=0.5, maximum=8.0)
     max_thickness_ratio: float = setting(
         1.6, "a band's thickness over its length may exceed width_mm / diameter_mm by this factor",
         minimum=1.0)

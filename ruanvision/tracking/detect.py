@@ -40,7 +40,7 @@ from .model import BOTTOM, SIDE, TOP, MarkerModel
 
 _SAMPLE_PX = 0.5  # step along a profile
 _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
-_PAD_PX = 10  # margin around a blob when it is cut out at full resolution
+_SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
 
 
 @dataclass(frozen=True, eq=False)
@@ -382,7 +382,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # edge-on, a band is a crescent whose ends are slivers with no silhouette to
     # speak of; its arcs then pin it down alone.
     sagitta = 0.25 * abs(float(coef[0]))
-    n_side = 0 if sagitta > 0.5 * med else max(3, int(0.6 * med / step) + 1)
+    n_side = 0 if sagitta > 0.5 * med else max(3, int(0.6 * med / _SIDE_STEP_PX) + 1)
     offs = (np.arange(n_side) - (n_side - 1) / 2) * (0.6 * med / max(n_side - 1, 1))
     inside_ref = _median(np.concatenate([r_in[even], f_in[even]]))
     side_pts = np.zeros((0, 2))

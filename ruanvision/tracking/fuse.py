@@ -592,8 +592,8 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
                          warm: bool = False) -> tuple[F64, list[bool], list[str]]:
     """Damped Gauss-Newton, one damping factor per marker (their blocks are
     independent). A marker has converged when a step moves its centre and
-    width by under 2 um and its axis by under 2e-5 rad (a thousandth of a
-    degree: far below what the images can tell), or the cost stops falling."""
+    width by under 5 um and its axis by under 5e-5 rad (0.003 degrees: far
+    below what the images can tell), or the cost stops falling."""
     M = prob.M
     x = x0.copy()
     lam = np.full(M, 1e-3)
@@ -645,8 +645,8 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         # Accepted markers take their step; the others keep theirs (their
         # residuals do not depend on another marker's parameters).
         x_new = np.where(np.repeat(better, _N_PAR), x_try, x)
-        small = ((np.abs(step[:, [0, 1, 2, 5]]).max(axis=1) < 2e-3)
-                 & (np.abs(step[:, 3:5]).max(axis=1) < 2e-5))
+        small = ((np.abs(step[:, [0, 1, 2, 5]]).max(axis=1) < 5e-3)
+                 & (np.abs(step[:, 3:5]).max(axis=1) < 5e-5))
         flat = better & (cost - cost_try <= 1e-7 * np.maximum(cost, 1e-12))
         lam = np.where(better, lam / 3.0, lam * 5.0)
         # A small step ends a marker's fit whether or not it lowered the cost

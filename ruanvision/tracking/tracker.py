@@ -252,11 +252,14 @@ class Tracker:
             bend = np.zeros((len(pending), 3))
             warm = []
             for k, i in enumerate(pending):
-                # A band that has not moved since the last frame starts where that
-                # frame's fit ended: one or two iterations instead of four or five.
+                # The last frame's fit, carried along by how much this frame's linear
+                # estimate moved, is far nearer the minimum than the linear estimate
+                # (whose tilt bias changes slowly with the pose): one or two
+                # iterations instead of four or five.
                 last = self._last.get(self.models[i].name)
-                if last is not None and last.bend_per_mm is not None and _unmoved(last, pos[i], ax[i]):
-                    start_c[k], start_u[k] = last.centre_mm, last.axis
+                carried = None if last is None else _carry(last, pos[i], ax[i])
+                if carried is not None:
+                    start_c[k], start_u[k] = carried
                     half[k], bend[k] = last.half_width_mm, last.bend_per_mm
                     warm.append(k)
             fits = refine_bands(self.cameras, models, edges, start_c, start_u,
@@ -314,12 +317,24 @@ class Tracker:
         self._fits = {}
 
 
-def _unmoved(last: _Last, linear_mm: F64, linear_axis: F64) -> bool:
-    """Whether this frame's linear estimate is the last frame's, to a small tolerance."""
-    if last.linear_mm is None or last.linear_axis is None:
-        return False
-    return bool(np.linalg.norm(linear_mm - last.linear_mm) < 0.5
-                and np.dot(linear_axis, last.linear_axis) > math.cos(math.radians(0.5)))
+def _carry(last: _Last, linear_mm: F64, linear_axis: F64,
+           max_move_mm: float = 20.0) -> tuple[F64, F64] | None:
+    """The last fit moved as the linear estimate moved since; None when there is
+    no fit to carry or the band jumped (more than ``max_move_mm`` or 20 degrees)."""
+    if last.bend_per_mm is None or last.linear_mm is None or last.linear_axis is None:
+        return None
+    shift = linear_mm - last.linear_mm
+    cos = float(np.dot(linear_axis, last.linear_axis))
+    if not (np.linalg.norm(shift) < max_move_mm and cos > math.cos(math.radians(20.0))):
+        return None
+    # The rotation taking the old linear axis to the new one, applied to the fit's axis.
+    k = np.cross(last.linear_axis, linear_axis)
+    sin = float(np.linalg.norm(k))
+    u = last.axis.copy()
+    if sin > 1e-12:
+        k /= sin
+        u = u * cos + np.cross(k, u) * sin + k * np.dot(k, u) * (1.0 - cos)
+    return last.centre_mm + shift, u / np.linalg.norm(u)
 
 
 def _misfit_reason(rms: float, s: TrackerSettings) -> str:
