@@ -248,33 +248,34 @@ def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
     return pos, inside, outside
 
 
-def _edge_peak(prof: F64, at: np.ndarray) -> tuple[F64, F64, F64]:
+def _edge_peak(grad: F64, prof: F64, at: np.ndarray) -> tuple[F64, F64, F64]:
     """Sub-pixel position of the steepest fall near sample ``at`` of each profile.
 
     For silhouettes: a band darkens (or brightens) toward its limb, where its
     surface turns away from the camera, roughly as the square root of the
     distance to the limb, so no level read inside stands for the level at the
     edge and a half-way crossing lands up to a pixel inside. The steepest
-    gradient of the blurred step moves far less (parabola through the three
-    gradient samples around the steepest one). Returns positions (samples;
-    NaN where none), and the levels ``_LEVEL_PX`` inside and outside.
+    gradient of the blurred step moves far less. ``grad`` (P, S) is the
+    derivative along each profile sampled from a smooth gradient image (the
+    derivative of a bilinearly sampled profile is piecewise constant and has no
+    sub-pixel peak); a parabola through the three samples around the steepest
+    one places it. Returns positions (samples; NaN where none), and the
+    profile's levels ``_LEVEL_PX`` inside and outside.
     """
     P, S = prof.shape
-    k = int(round(_LEVEL_PX / _SAMPLE_PX))
+    k = round(_LEVEL_PX / _SAMPLE_PX)
     rows = np.arange(P)
-    grad = prof[:, 1:] - prof[:, :-1]  # grad[:, i] lies at sample i + 0.5
-    win = np.minimum(np.maximum(at[:, None] + np.arange(-k, k + 1)[None, :], 1), S - 3)
-    g = grad[rows[:, None], win]
-    j = np.argmin(g, axis=1)
+    win = np.minimum(np.maximum(at[:, None] + np.arange(-k, k + 2)[None, :], 1), S - 2)
+    j = np.argmin(grad[rows[:, None], win], axis=1)
     c = win[rows, j]
     a, b, d = grad[rows, c - 1], grad[rows, c], grad[rows, c + 1]
     den = a - 2.0 * b + d
     with np.errstate(invalid="ignore", divide="ignore"):
         off = np.where((den > 0) & (b < 0), 0.5 * (a - d) / den, np.nan)
-    pos = np.where(np.abs(off) <= 1.0, c + 0.5 + off, np.nan)
+    pos = np.where(np.abs(off) <= 1.0, c + off, np.nan)
     ci = np.nan_to_num(pos, nan=0.0).astype(np.int64)
     inside = prof[rows, np.minimum(np.maximum(ci - k, 0), S - 1)]
-    outside = prof[rows, np.minimum(np.maximum(ci + k + 1, 0), S - 1)]
+    outside = prof[rows, np.minimum(np.maximum(ci + k, 0), S - 1)]
     return pos, inside, outside
 
 
@@ -360,13 +361,19 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         raise _Rejected("not band-shaped: uneven thickness")
     if med > settings.max_thickness_ratio * group.thickness_ratio * length + 2.0:
         raise _Rejected(f"not band-shaped: {med:.0f} px thick for {length:.0f} px long")
-    # A band lies on the pale body: beyond its top and bottom edges the image is
-    # bright. Black there means the image is cut (truncated, blanked).
+    # A band's edges are smooth curves (arcs of ellipses); a blob of noise is ragged.
+    ragged = max(_median(np.abs(np.diff(top[even], 2))), _median(np.abs(np.diff(bot[even], 2)))) \
+        if even.sum() >= 5 else math.inf
+    if ragged > 0.35 * step:
+        raise _Rejected("not band-shaped: ragged edges")
+    # A band lies on the pale body: beyond its top edge and beyond its bottom edge
+    # the image is bright. Black there means the image is cut (truncated, blanked).
     d = 2.0 * _LEVEL_PX + 1.0
     few = np.flatnonzero(even)[:: max(1, int(even.sum()) // 8)]
     beyond = np.vstack([line[few] + (top[few] - d)[:, None] * across,
                         line[few] + (bot[few] + d)[:, None] * across]) - origin
-    if _median(_sample(crop, beyond).max(axis=1)) < settings.min_value * 255:
+    level = _sample(crop, beyond).max(axis=1)
+    if min(_median(level[: len(few)]), _median(level[len(few):])) < settings.min_value * 255:
         raise _Rejected("band cut off: nothing bright beyond its edges")
 
     # The band's midline (across offset as a function of t), to find its ends.
@@ -400,12 +407,17 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         st0, dr = np.vstack(starts), np.vstack(dirs)
         spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
         sprof = _sample(signal, spts - origin)
+        # The derivative along each profile, from a smooth (Sobel) gradient image.
+        gx = cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        gy = cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        sgrad = (_sample(gx, spts - origin) * dr[:, 0:1]
+                 + _sample(gy, spts - origin) * dr[:, 1:2])
         # The outermost band sample of each profile: the last above half the band's level.
         above = sprof >= 0.5 * inside_ref
         idx = np.arange(sprof.shape[1])[None, :]
         lastin = np.where(above, idx, -1).max(axis=1)
         okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < sprof.shape[1] - 1)
-        fp, fin, fout = _edge_peak(sprof, np.maximum(lastin, 0))
+        fp, fin, fout = _edge_peak(sgrad, sprof, np.maximum(lastin, 0))
         with np.errstate(invalid="ignore"):
             good = okp & np.isfinite(fp) & (fin > 0.5 * inside_ref) & (fin - fout > 0.3 * fin)
         dist = fp * _SAMPLE_PX + sl[0]
@@ -424,18 +436,29 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # The rectangle: its ends at the silhouettes where measured; the silhouettes'
     # midpoints are the images of points beside the ring's centre whatever the
     # tilt (the midline's bulge between them is not).
-    t_lo = float(np.mean(end_t[:n_side][lo_sel])) if lo_sel.any() else -0.5 * length
-    t_hi = float(np.mean(end_t[n_side:][hi_sel])) if hi_sel.any() else 0.5 * length
-    end_lo = centre0 + t_lo * long_dir + midline(t_lo) * across
-    end_hi = centre0 + t_hi * long_dir + midline(t_hi) * across
-    chord = end_hi - end_lo
-    length_px = float(np.linalg.norm(chord))
-    if length_px > 1e-6:
-        long_dir = chord / length_px
+    # A curved band: its midline is an arc of the ellipse that the ring's middle
+    # circle projects to, centred near the ring's image. Nearly straight (seen
+    # edge-on) the ellipse is ill-defined; its silhouettes then give the ends.
+    ellipse = None if sagitta < 0.15 * med else _fit_ellipse(
+        line[even] + (0.5 * (top + bot))[even][:, None] * across)
+    if ellipse is not None:
+        centre, long_dir, length_px = ellipse
+        if np.dot(np.array([-long_dir[1], long_dir[0]]), across) < 0:
+            long_dir = -long_dir
         across = np.array([-long_dir[1], long_dir[0]])
     else:
-        length_px = length
-    centre = 0.5 * (end_lo + end_hi)
+        t_lo = float(np.mean(end_t[:n_side][lo_sel])) if lo_sel.any() else -0.5 * length
+        t_hi = float(np.mean(end_t[n_side:][hi_sel])) if hi_sel.any() else 0.5 * length
+        end_lo = centre0 + t_lo * long_dir + midline(t_lo) * across
+        end_hi = centre0 + t_hi * long_dir + midline(t_hi) * across
+        chord = end_hi - end_lo
+        length_px = float(np.linalg.norm(chord))
+        if length_px > 1e-6:
+            long_dir = chord / length_px
+            across = np.array([-long_dir[1], long_dir[0]])
+        else:
+            length_px = length
+        centre = 0.5 * (end_lo + end_hi)
     hl, hw = 0.5 * length_px, 0.5 * med
     corners = np.array([centre - hl * long_dir - hw * across, centre + hl * long_dir - hw * across,
                         centre + hl * long_dir + hw * across, centre - hl * long_dir + hw * across])
@@ -443,6 +466,31 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     centroid, area = _polygon_centroid(np.vstack([top_pts, bot_pts[::-1]]))
     return BandDetection("", camera, centre, across, length_px, med, angle, corners,
                          area, centroid, edge_pts, edge_kind)
+
+
+def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:
+    """Centre, unit major-axis direction and major-axis length of the ellipse
+    through points (K, 2) (algebraic least squares); None when they do not
+    make a well-defined ellipse."""
+    if len(pts) < 6:
+        return None
+    mean = pts.mean(axis=0)
+    scale = float(np.abs(pts - mean).max()) or 1.0
+    x, y = ((pts - mean) / scale).T
+    D = np.column_stack([x * x, x * y, y * y, x, y, np.ones_like(x)])
+    a, b, c, d, e, f = np.linalg.svd(D, full_matrices=False)[2][-1]
+    det = 4.0 * a * c - b * b
+    if det <= 1e-9 * max(a * a + c * c, 1e-300):
+        return None
+    x0, y0 = np.linalg.solve([[2 * a, b], [b, 2 * c]], [-d, -e])
+    # At the centre the conic is a x^2 + b x y + c y^2 = k.
+    k = -(a * x0 * x0 + b * x0 * y0 + c * y0 * y0 + d * x0 + e * y0 + f)
+    vals, vecs = np.linalg.eigh(np.array([[a, b / 2], [b / 2, c]]))
+    if k == 0 or not (vals / k > 0).all():
+        return None
+    j = int(np.argmin(vals / k))  # the smallest curvature: the major axis
+    semi = math.sqrt(k / vals[j]) * scale
+    return mean + scale * np.array([x0, y0]), vecs[:, j] / np.linalg.norm(vecs[:, j]), 2.0 * semi
 
 
 def _median(x: F64) -> float:

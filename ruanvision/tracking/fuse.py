@@ -521,9 +521,10 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
     centres_mm, axes: (M, 3) starting values (world frame), and optionally the
     half-widths (M,) mm (else the models') and bend vectors (M, 3) 1/mm (else
     straight), as a previous frame's fit gives them. Edge points whose
-    residual exceeds ``reject_sigma`` robust standard deviations (and 0.3 px)
-    are dropped once the fit has settled (at once with ``warm_start``: the
-    start is a previous frame's fit), and the fit carried on without them.
+    residual exceeds ``reject_sigma`` robust standard deviations (and 0.5 px)
+    are dropped once the fit has converged (and already at the start with
+    ``warm_start``: the start is then a previous frame's fit, carried), and the
+    fit carried on without them.
 
     The cost is Huber's (squares up to 0.3 px, linear beyond) plus a weak
     prior on the bend. ``solver`` "lm" is a Levenberg-Marquardt, iteratively
@@ -584,7 +585,7 @@ def _outliers(prob: _Problem, x: F64, reject_sigma: float) -> np.ndarray:
         mine = prob.pt_m == m
         if mine.any():
             sigma = 1.4826 * float(np.median(np.abs(r[mine])))
-            keep[mine] = np.abs(r[mine]) <= max(reject_sigma * sigma, 0.3)
+            keep[mine] = np.abs(r[mine]) <= max(reject_sigma * sigma, 0.5)
     return keep
 
 
@@ -599,7 +600,6 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
     lam = np.full(M, 1e-3)
     prior_w = 1.0 / _BEND_SCALE
     done = np.zeros(M, dtype=bool)
-    rejected = False
 
     def costs(r: F64, xv: F64) -> F64:
         a = np.abs(r)
@@ -608,9 +608,10 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         return c + np.sum((xv.reshape(M, _N_PAR)[:, 6:8] * prior_w) ** 2, axis=1)
 
     r = prob.residuals(x)
+    rejections = 0
     if warm:
-        # Started at a previous frame's minimum: the outliers show already.
-        rejected = True
+        # Started near a previous frame's minimum: the outliers show already.
+        rejections = 1
         keep = _outliers(prob, x, reject_sigma)
         if keep.sum() >= 2 * _N_PAR:
             prob.set_active(keep)
@@ -655,18 +656,19 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         r = r_try if better.all() else prob.residuals(x_new)
         x = x_new
         cost = costs(r, x)
-        settled = done | (np.abs(step[:, :3]).max(axis=1) < 0.05)
-        if not rejected and (settled.all() or it == 2):
-            # Near the minimum: drop the outliers once and carry on without them.
-            rejected = True
-            keep = _outliers(prob, x, reject_sigma)
-            if not keep.all():
-                prob.set_active(keep)
-                cost = costs(r, x)
-                done[:] = False
-                lam[:] = 1e-3
         if done.all():
-            break
+            # Converged: drop the points that do not fit (or take back ones that
+            # do, now) and carry on while that changes anything, twice at most.
+            if rejections >= 2:
+                break
+            rejections += 1
+            keep = _outliers(prob, x, reject_sigma)
+            if (keep == prob.active).all() or keep.sum() < 2 * _N_PAR:
+                break
+            prob.set_active(keep)
+            cost = costs(r, x)
+            done[:] = False
+            lam[:] = 1e-3
     ok = [bool(lam[m] <= 1e8) for m in range(M)]
     msg = ["converged" if ok[m] else "no step lowers the misfit" for m in range(M)]
     if not done.all():

@@ -1,0 +1,224 @@
+"""Fusion across views: triangulation, axes from planes, the band-model fit (round trips)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from ruanvision.geometry.camera import Camera, cameras_from_rig, look_at
+from ruanvision.tracking.fuse import ViewEdges, axis_from_planes, refine_bands, triangulate_centres
+from ruanvision.tracking.model import BOTTOM, SIDE, TOP, MarkerModel, Occluder, band_curves_mm
+
+DIST = [-0.09, 0.06, 0.0004, -0.0003, 0.0]
+
+
+def camera_at(name: str, azimuth_deg: float, elevation_mm: float = 85.0, distance_mm: float = 460.0,
+              dist=DIST) -> Camera:
+    a = np.radians(azimuth_deg)
+    eye = (distance_mm * np.cos(a), distance_mm * np.sin(a), elevation_mm)
+    rvec, tvec = look_at(eye, (0.0, 0.0, 100.0))
+    return Camera.create(name, (1280, 720), [[1500, 0, 640], [0, 1500, 360], [0, 0, 1]], dist, rvec, tvec)
+
+
+def unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def image_axes(cams, centres, axes, step_mm=3.0):
+    """(C, M, 2) centres and unit image directions of the axes, exactly projected."""
+    c_px = np.stack([cam.project(centres) for cam in cams])
+    d = np.stack([cam.project(centres + step_mm * axes) for cam in cams]) - c_px
+    return c_px, d / np.linalg.norm(d, axis=2, keepdims=True)
+
+
+# -- triangulation -------------------------------------------------------------
+
+def test_golden_two_views_match_cv2_triangulate_points(sim_rig):
+    cams = cameras_from_rig(sim_rig)
+    rng = np.random.default_rng(3)
+    X = rng.uniform([-40, -40, 40], [40, 40, 160], (25, 3))
+    px = np.stack([c.project(X) for c in cams])
+    ours, n = triangulate_centres(cams, px)
+    # OpenCV's linear triangulation on undistorted pixels with the pinhole matrices.
+    und = [c.undistort_px(px[i]).T for i, c in enumerate(cams)]
+    Xh = cv2.triangulatePoints(cams[0].projection_matrix, cams[1].projection_matrix, und[0], und[1])
+    golden = (Xh[:3] / Xh[3]).T
+    np.testing.assert_allclose(ours, golden, atol=1e-6)
+    np.testing.assert_allclose(ours, X, atol=1e-6)
+    assert (n == 2).all()
+
+
+def test_triangulation_needs_two_views_and_says_so():
+    cams = [camera_at("a", 90), camera_at("b", 180), camera_at("c", 135)]
+    X = np.array([[5.0, -3.0, 80.0], [0.0, 2.0, 150.0]])
+    px = np.stack([c.project(X) for c in cams])
+    px[1:, 1] = np.nan  # the second point only seen by camera a
+    out, n = triangulate_centres(cams, px)
+    np.testing.assert_allclose(out[0], X[0], atol=1e-6)
+    assert np.isnan(out[1]).all() and list(n) == [3, 1]
+
+
+# -- axes from planes -----------------------------------------------------------
+
+def test_axis_from_planes_round_trip_two_orthogonal_views(sim_rig):
+    cams = cameras_from_rig(sim_rig)
+    centres = np.array([[8.0, -2.0, 72.0], [-20.0, 15.0, 140.0]])
+    axes = np.array([unit([0.3, 0.05, 1.0]), unit([-0.4, 0.5, 0.8])])
+    c_px, d_px = image_axes(cams, centres, axes)
+    got = axis_from_planes(cams, c_px, d_px, centres)
+    np.testing.assert_allclose(got, axes, atol=1e-5)
+
+
+angles = st.floats(0.0, 360.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(angles, min_size=2, max_size=4),
+       st.tuples(st.floats(-0.7, 0.7), st.floats(-0.7, 0.7)), st.randoms(use_true_random=False))
+def test_axis_from_planes_recovers_the_axis_from_any_views_in_any_order(azimuths, tilt, rnd):
+    # Some pair of views at least 25 degrees from looking along the same line: the
+    # planes are then not parallel. Elevations varied.
+    assume(any(25.0 <= abs(a - b) % 180.0 <= 155.0 for a in azimuths for b in azimuths))
+    cams = [camera_at(f"c{i}", a, elevation_mm=40.0 + 30.0 * i) for i, a in enumerate(azimuths)]
+    centres = np.array([[3.0, -4.0, 110.0]])
+    axes = unit([tilt[0], tilt[1], 1.0])[None]
+    c_px, d_px = image_axes(cams, centres, axes)
+    got = axis_from_planes(cams, c_px, d_px, centres)
+    # The planes are spanned by a finite (10 px) step along the distorted image axis.
+    np.testing.assert_allclose(got, axes, atol=1e-4)
+    order = list(range(len(cams)))
+    rnd.shuffle(order)
+    permuted = axis_from_planes([cams[i] for i in order], c_px[order], d_px[order], centres)
+    np.testing.assert_allclose(permuted, got, atol=1e-9)
+    # Image directions given backwards (but consistently) flip the axis; lengths do not matter.
+    np.testing.assert_allclose(axis_from_planes(cams, c_px, -d_px, centres), -got, atol=1e-4)
+
+
+def test_axis_from_planes_checks_shapes_and_needs_two_views(sim_rig):
+    cams = cameras_from_rig(sim_rig)
+    with pytest.raises(ValueError, match="expected"):
+        axis_from_planes(cams, np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.zeros((2, 3)))
+    c_px = np.full((2, 1, 2), np.nan)
+    c_px[0, 0] = (640, 300)
+    assert np.isnan(axis_from_planes(cams, c_px, np.ones((2, 1, 2)), np.zeros((1, 3)))).all()
+
+
+# -- the band-model fit ------------------------------------------------------------
+
+def synthetic_edges(cam: Camera, view: int, centre, axis, radius, half_width, noise_px=0.0, rng=None):
+    """Edge points exactly on a straight band's visible outline (no discs)."""
+    cur = band_curves_mm(cam, centre, axis, radius, half_width, n_arc=60)
+    pts, kinds = [], []
+    for key, kind, sl in (("top", TOP, slice(6, -6)), ("bottom", BOTTOM, slice(6, -6)),
+                          ("side_a", SIDE, slice(8, -8)), ("side_b", SIDE, slice(8, -8))):
+        px = cam.project(cur[key][sl])
+        pts.append(px)
+        kinds.append(np.full(len(px), kind, np.int8))
+    p = np.vstack(pts)
+    if noise_px:
+        p = p + rng.normal(0.0, noise_px, p.shape)
+    return ViewEdges(view, p, np.concatenate(kinds))
+
+
+def model(name="m", occluders=()) -> MarkerModel:
+    return MarkerModel(name, 0, (220, 40, 35), 15.0, 3.0, 75.0, tuple(occluders))
+
+
+@pytest.mark.parametrize(("tilt", "azimuth"), [(0.0, 0.0), (20.0, 30.0), (45.0, -120.0)])
+def test_fit_round_trip_recovers_centre_axis_and_width(tilt, azimuth):
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    t, a = np.radians(tilt), np.radians(azimuth)
+    axis = np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+    centre = np.array([6.0, -4.0, 95.0])
+    edges = [[synthetic_edges(c, i, centre, axis, 15.0, 2.7) for i, c in enumerate(cams)]]
+    # Start a few mm and degrees off, at the nominal width: where the linear estimate leaves it.
+    start_axis = unit(axis + [0.05, -0.04, 0.0])
+    fit = refine_bands(cams, [model()], edges, centre + [2.0, -1.5, 1.0], start_axis[None])[0]
+    assert fit.success
+    np.testing.assert_allclose(fit.centre_mm, centre, atol=2e-3)
+    assert np.degrees(np.arccos(min(1.0, fit.axis @ axis))) < 0.01
+    assert fit.half_width_mm == pytest.approx(2.7, abs=2e-3)
+    assert np.linalg.norm(fit.bend_per_mm) < 1e-4
+    assert fit.rms_px < 0.01 and fit.n_rejected == 0
+
+
+def test_fit_with_noise_and_three_views_in_any_order():
+    rng = np.random.default_rng(5)
+    cams = [camera_at("a", 90), camera_at("b", 180), camera_at("c", 215, elevation_mm=20.0)]
+    centre, axis = np.array([-3.0, 2.0, 130.0]), unit([0.2, -0.3, 1.0])
+    edges = [synthetic_edges(c, i, centre, axis, 15.0, 3.0, 0.1, rng) for i, c in enumerate(cams)]
+    fits = []
+    for order in ([0, 1, 2], [2, 0, 1]):
+        cams_o = [cams[i] for i in order]
+        edges_o = [ViewEdges(order.index(e.view), e.points_px, e.kinds) for e in edges]
+        fits.append(refine_bands(cams_o, [model()], [edges_o], centre[None] + 1.0, axis[None])[0])
+    for fit in fits:
+        assert np.linalg.norm(fit.centre_mm - centre) < 0.02
+        assert np.degrees(np.arccos(min(1.0, fit.axis @ axis))) < 0.05
+        assert 0.07 < fit.rms_px < 0.13  # the noise, not a misfit
+    np.testing.assert_allclose(fits[0].centre_mm, fits[1].centre_mm, atol=1e-4)
+
+
+def test_fit_rejects_outliers():
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis = np.array([0.0, 0.0, 75.0]), unit([0.1, 0.1, 1.0])
+    edges = [synthetic_edges(c, i, centre, axis, 15.0, 3.0) for i, c in enumerate(cams)]
+    bad = edges[0].points_px.copy()
+    bad[20:25, 1] += 8.0  # five stray points, 8 px into the band from the top arc's middle
+    edges[0] = ViewEdges(0, bad, edges[0].kinds)
+    fit = refine_bands(cams, [model()], [edges], centre[None] + 0.5, axis[None])[0]
+    assert fit.n_rejected >= 5
+    assert np.linalg.norm(fit.centre_mm - centre) < 5e-3 and fit.rms_px < 0.01
+
+
+def test_a_disc_hiding_the_edge_is_modelled():
+    """Seen from the tip side, a disc right below the band hides its lower edge;
+    points on the disc's rim fit the model with the disc, not without."""
+    cams = [camera_at("front", 90, elevation_mm=400.0), camera_at("side", 180)]
+    centre, axis = np.array([0.0, 0.0, 155.0]), unit([0.0, 0.0, 1.0])
+    disc = Occluder(1.0, 16.0)
+    edges = []
+    for i, c in enumerate(cams):
+        e = synthetic_edges(c, i, centre, axis, 15.0, 3.0)
+        cur = band_curves_mm(c, centre, axis, 16.0, 3.0, n_arc=60)  # the disc's rim, at +h
+        to_cam = c.center_mm - centre
+        if np.dot(to_cam, axis) > 0:  # tip side: the rim is the visible lower boundary
+            pts = np.vstack([e.points_px[e.kinds != BOTTOM], c.project(cur["bottom"][8:-8])])
+            kinds = np.concatenate([e.kinds[e.kinds != BOTTOM],
+                                    np.full(len(cur["bottom"][8:-8]), BOTTOM, np.int8)])
+            e = ViewEdges(i, pts, kinds)
+        edges.append(e)
+    with_disc = refine_bands(cams, [model(occluders=[disc])], [edges], centre[None] + 1.0, axis[None])[0]
+    without = refine_bands(cams, [model()], [edges], centre[None] + 1.0, axis[None])[0]
+    assert with_disc.rms_px < 0.05
+    assert np.linalg.norm(with_disc.centre_mm - centre) < 0.01
+    assert np.linalg.norm(without.centre_mm - centre) > 0.1 or without.rms_px > 0.3
+
+
+def test_scipy_reference_reaches_the_same_fit(sim_rig):
+    """The block Levenberg-Marquardt against scipy.optimize.least_squares on real edges."""
+    from ruanvision.sim.scenes import make_scene, pcc_shape
+    from ruanvision.tracking.detect import colour_groups, detect_view
+    from ruanvision.tracking.model import marker_models
+
+    scene = make_scene(sim_rig, pcc_shape(sim_rig, [12.0, 30.0], [40.0, -100.0], [78.0, 74.0]), seed=2)
+    cams = cameras_from_rig(sim_rig)
+    models = marker_models(sim_rig)
+    groups = colour_groups(models, sim_rig.tracker)
+    views = [detect_view(scene.images[c.name], c, groups, sim_rig.tracker) for c in cams]
+    edges = [[ViewEdges(v, views[v].bands[m.name].edge_points_px, views[v].bands[m.name].edge_kind)
+              for v in range(2)] for m in models]
+    start = scene.positions_mm + [0.8, -0.5, 0.6]
+    axes = scene.axes + [0.03, 0.0, 0.0]
+    ours = refine_bands(cams, models, edges, start, axes, solver="lm")
+    ref = refine_bands(cams, models, edges, start, axes, solver="scipy")
+    for a, b in zip(ours, ref, strict=True):
+        assert np.linalg.norm(a.centre_mm - b.centre_mm) < 5e-3
+        assert np.degrees(np.arccos(min(1.0, a.axis @ b.axis))) < 0.01
+        assert a.rms_px == pytest.approx(b.rms_px, abs=5e-3)
+    with pytest.raises(ValueError, match="unknown solver"):
+        refine_bands(cams, models, edges, start, axes, solver="nope")
