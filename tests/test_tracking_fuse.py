@@ -136,8 +136,8 @@ def test_fit_round_trip_recovers_centre_axis_and_width(tilt, azimuth):
     centre = np.array([6.0, -4.0, 95.0])
     edges = [[synthetic_edges(c, i, centre, axis, 15.0, 2.7) for i, c in enumerate(cams)]]
     # Start a few mm and degrees off, at the nominal width: where the linear estimate leaves it.
-    start_axis = unit(axis + [0.05, -0.04, 0.0])
-    fit = refine_bands(cams, [model()], edges, centre + [2.0, -1.5, 1.0], start_axis[None])[0]
+    start_axis = unit(axis + np.array([0.05, -0.04, 0.0]))
+    fit = refine_bands(cams, [model()], edges, centre + np.array([2.0, -1.5, 1.0]), start_axis[None])[0]
     assert fit.success
     np.testing.assert_allclose(fit.centre_mm, centre, atol=2e-3)
     assert np.degrees(np.arccos(min(1.0, fit.axis @ axis))) < 0.01
@@ -212,8 +212,8 @@ def test_scipy_reference_reaches_the_same_fit(sim_rig):
     views = [detect_view(scene.images[c.name], c, groups, sim_rig.tracker) for c in cams]
     edges = [[ViewEdges(v, views[v].bands[m.name].edge_points_px, views[v].bands[m.name].edge_kind)
               for v in range(2)] for m in models]
-    start = scene.positions_mm + [0.8, -0.5, 0.6]
-    axes = scene.axes + [0.03, 0.0, 0.0]
+    start = scene.positions_mm + np.array([0.8, -0.5, 0.6])
+    axes = scene.axes + np.array([0.03, 0.0, 0.0])
     ours = refine_bands(cams, models, edges, start, axes, solver="lm")
     ref = refine_bands(cams, models, edges, start, axes, solver="scipy")
     for a, b in zip(ours, ref, strict=True):

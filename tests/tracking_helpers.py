@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 
@@ -39,3 +41,6 @@ def signed_distance_px(points_px: np.ndarray, outline_px: np.ndarray) -> np.ndar
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+REPO_ROOT = Path(__file__).resolve().parent.parent

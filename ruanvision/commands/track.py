@@ -66,11 +66,11 @@ def load_images(rig: Rig, items: Sequence[str]) -> dict[str, np.ndarray]:
                          f"for each of {', '.join(rig.camera_names)}")
     images = {}
     for name in rig.camera_names:
-        path = Path(paths[name])
-        image = read_image(path)
+        file = Path(paths[name])
+        image = read_image(file)
         w, h = rig.camera(name).size_px
         if image.shape[:2] != (h, w):
-            raise InputError(f"{path}: image is {image.shape[1]}x{image.shape[0]}, camera {name} "
+            raise InputError(f"{file}: image is {image.shape[1]}x{image.shape[0]}, camera {name} "
                              f"is {w}x{h} in rig {rig.name}")
         images[name] = image
     return images

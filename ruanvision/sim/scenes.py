@@ -96,7 +96,7 @@ def scale_resolution(rig: Rig, size_px: tuple[int, int]) -> Rig:
         # Pixel centres: (u + 0.5) scales, not u.
         K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        cams.append(dataclasses.replace(c, size_px=size_px, K=_tuple2(K2)))
+        cams.append(dataclasses.replace(c, size_px=size_px, K=_tuple2(K2)))  # type: ignore[arg-type]
     return dataclasses.replace(rig, cameras=tuple(cams))
 
 
@@ -121,8 +121,7 @@ def perturb_cameras(rig: Rig, rng: np.random.Generator, rot_deg: float = 3.0,
             dist = (rng.uniform(-0.15, 0.05), rng.uniform(-0.05, 0.12),
                     rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), rng.uniform(-0.02, 0.02))
         cams.append(dataclasses.replace(
-            c, rvec=tuple(float(v) for v in rvec), tvec_mm=tuple(float(v) for v in tvec),
-            dist=tuple(float(v) for v in dist)))
+            c, rvec=_tuple3(rvec), tvec_mm=_tuple3(tvec), dist=tuple(float(v) for v in dist)))
     return dataclasses.replace(rig, cameras=tuple(cams))
 
 
@@ -157,6 +156,10 @@ def random_scene(rig: Rig, rng: np.random.Generator, *, max_tilt_deg: float = 50
         render = dataclasses.replace(render, supersample=supersample)
     shape = random_shape(r, rng, max_tilt_deg)
     return make_scene(r, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
+
+
+def _tuple3(a: F64) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def _tuple2(a: F64) -> tuple[tuple[float, ...], ...]:

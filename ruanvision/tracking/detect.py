@@ -111,7 +111,7 @@ def colour_groups(models: Sequence[MarkerModel], settings: TrackerSettings) -> t
         by_colour.setdefault(tuple(m.color_rgb), []).append(m)  # type: ignore[arg-type]
     hues = {}
     for rgb in by_colour:
-        hsv = cv2.cvtColor(np.uint8([[rgb[::-1]]]), cv2.COLOR_BGR2HSV)[0, 0]
+        hsv = cv2.cvtColor(np.array([[rgb[::-1]]], dtype=np.uint8), cv2.COLOR_BGR2HSV)[0, 0]
         sat = hsv[1] / 255.0
         if sat < settings.min_saturation + 0.15 or hsv[2] / 255.0 < settings.min_value + 0.15:
             names = ", ".join(m.name for m in by_colour[rgb])
@@ -155,8 +155,8 @@ class _Colours:
 
     def __init__(self, bgr: np.ndarray, settings: TrackerSettings) -> None:
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
-        smin = int(math.ceil(settings.min_saturation * 255))
-        vmin = int(math.ceil(settings.min_value * 255))
+        smin = math.ceil(settings.min_saturation * 255)
+        vmin = math.ceil(settings.min_value * 255)
         self.sv = cv2.inRange(hsv, (0, smin, vmin), (255, 255, 255))
         self.hue = cv2.extractChannel(hsv, 0)
 
@@ -227,7 +227,7 @@ def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
     inside and outside levels.
     """
     P, S = prof.shape
-    k = int(round(_LEVEL_PX / _SAMPLE_PX))
+    k = round(_LEVEL_PX / _SAMPLE_PX)
     rows = np.arange(P)
     inside = prof[rows, np.minimum(np.maximum(at + inward * k, 0), S - 1)]
     outside = prof[rows, np.minimum(np.maximum(at - inward * (k + 1), 0), S - 1)]

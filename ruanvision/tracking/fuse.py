@@ -200,14 +200,14 @@ class _Problem:
             idx = [i for i, b in enumerate(blocks) if b[0] == v]
             pts = np.vstack([blocks[i][2] for i in idx])
             q = cameras[v].normalize(pts)
-            o = 0
+            start = 0
             for i in idx:
                 n = len(blocks[i][2])
-                q_all[i] = q[o:o + n]
+                q_all[i] = q[start:start + n]
                 finite = q_all[i][np.isfinite(q_all[i]).all(axis=1)]
                 centre = finite.mean(axis=0, keepdims=True) if len(finite) else np.zeros((1, 2))
                 s_all[i] = np.full(n, _px_scale(cameras[v], centre)[0])
-                o += n
+                start += n
         qs, scales, pms, pvs, kinds, cands = [], [], [], [], [], []
         for (v, m, _, kind, table), q, sc in zip(blocks, q_all, s_all, strict=True):
             ok = np.isfinite(q).all(axis=1) & (kind >= TOP) & (kind <= SIDE)
@@ -241,7 +241,9 @@ class _Problem:
         self.slices = [slice(int(bounds[m]), int(bounds[m + 1])) for m in range(self.M)]
         self._tau_ready = False
         self._cache_x: bytes | None = None
+        self._cache_r: F64 = np.zeros(0)
         self._jac_x: bytes | None = None
+        self._jac: tuple[F64, np.ndarray] = (np.zeros((0, _N_PAR)), np.zeros(0, np.int64))
         self.active = np.ones(len(self.q), dtype=bool)
 
     def set_active(self, active: np.ndarray) -> None:
@@ -501,7 +503,7 @@ def _px_scale(camera: Camera, q: F64) -> F64:
     if len(q) == 0:
         return np.zeros(0)
     eps = 1e-4
-    pts = np.vstack([q, q + [eps, 0.0], q + [0.0, eps]])
+    pts = np.vstack([q, q + np.array([eps, 0.0]), q + np.array([0.0, eps])])
     pts3 = np.column_stack([pts, np.ones(len(pts))]).reshape(-1, 1, 3)
     px, _ = cv2.projectPoints(pts3, np.zeros(3), np.zeros(3), camera.K, camera.dist)
     px = px.reshape(3, len(q), 2)
@@ -617,7 +619,7 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
             prob.set_active(keep)
     cost = costs(r, x)
     it = 0
-    for it in range(max_iterations):
+    for it in range(max_iterations):  # noqa: B007 - the count is reported
         J, _ = prob.local_jacobian(x)
         # Huber weights (iteratively reweighted): a few stray edge points must
         # not drag the band off the others before the outliers are dropped.

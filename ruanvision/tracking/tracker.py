@@ -198,7 +198,7 @@ class Tracker:
         rois: dict[int, tuple[int, int, int, int]] = {}
         expected: dict[str, F64] = {}
         for gi, group in enumerate(self.groups):
-            boxes = []
+            boxes: list[F64] = []
             for m in group.markers:
                 last = self._last.get(m.name)
                 if last is None:
@@ -258,7 +258,7 @@ class Tracker:
                 # iterations instead of four or five.
                 last = self._last.get(self.models[i].name)
                 carried = None if last is None else _carry(last, pos[i], ax[i])
-                if carried is not None:
+                if carried is not None and last is not None:
                     start_c[k], start_u[k] = carried
                     half[k], bend[k] = last.half_width_mm, last.bend_per_mm
                     warm.append(k)

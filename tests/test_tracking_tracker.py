@@ -1,0 +1,181 @@
+"""The per-frame Tracker: accuracy on rendered scenes, any number of views, sequences, reasons."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from tracking_helpers import angle_deg
+
+from ruanvision.errors import RigFileError, TrackingError
+from ruanvision.geometry.camera import look_at
+from ruanvision.rig import CameraSpec, parse_rig
+from ruanvision.sim.scenes import make_scene, pcc_shape, random_scene
+from ruanvision.tracking import FrameResult, MarkerResult, Tracker
+
+
+@pytest.fixture(scope="module")
+def scenes(sim_rig):
+    """A handful of varied scenes (poses with tilts to 50 degrees, moved cameras, new
+    lenses, lighting, noise, exposure): the benchmark's kind, few enough for a test."""
+    rng = np.random.default_rng(11)
+    return [random_scene(sim_rig, rng) for _ in range(4)]
+
+
+def test_accuracy_on_varied_scenes_and_better_than_the_plain_method(scenes):
+    errors, axis_errors, plain = [], [], []
+    for scene in scenes:
+        rig = scene.rig
+        result = Tracker(rig).track(scene.images)
+        baseline = Tracker(rig, dataclasses.replace(rig.tracker, refine=False)).track(scene.images)
+        for i, m in enumerate(result.markers):
+            assert m.found, m.reason
+            assert m.views == ("front", "side") and m.reason == ""
+            errors.append(np.linalg.norm(m.position_mm - scene.positions_mm[i]))
+            axis_errors.append(angle_deg(m.axis, scene.axes[i]))
+            plain.append(np.linalg.norm(baseline.markers[i].position_mm - scene.positions_mm[i]))
+            assert 0.0 < m.reprojection_px < 0.5
+            assert m.width_mm == pytest.approx(2 * scene.half_widths_mm[i], abs=0.1)
+            assert m.tilt_deg == pytest.approx(np.degrees(np.arccos(m.axis[2])))
+            assert m.direction_deg == pytest.approx(np.degrees(np.arctan2(m.axis[1], m.axis[0])))
+    assert max(errors) <= 0.3 and max(axis_errors) <= 0.6
+    assert np.sqrt(np.mean(np.square(errors))) * 5 < np.sqrt(np.mean(np.square(plain)))
+
+
+def test_to_dict_is_exactly_the_spec_object(scenes, sim_rig):
+    result = Tracker(scenes[0].rig).track(scenes[0].images)
+    d = result.to_dict()
+    assert list(d) == ["markers"]
+    assert [m["name"] for m in d["markers"]] == list(sim_rig.marker_names)
+    for m in d["markers"]:
+        assert list(m) == ["name", "found", "position_mm", "axis", "tilt_deg", "direction_deg",
+                           "reprojection_px"]
+        assert m["found"] is True and len(m["position_mm"]) == 3 and len(m["axis"]) == 3
+        assert all(isinstance(v, float) for v in m["position_mm"] + m["axis"])
+        assert np.linalg.norm(m["axis"]) == pytest.approx(1.0)
+    missing = MarkerResult.missing("seg2", "not seen by camera side (no pixels of its colour)")
+    assert missing.to_dict() == {"name": "seg2", "found": False,
+                                 "reason": "not seen by camera side (no pixels of its colour)"}
+    assert np.isnan(missing.position_mm).all() and np.isnan(missing.reprojection_px)
+    assert set(result.timing_s) == {"detect", "fuse", "refine", "total"}
+    assert {d.marker for d in result.detections["front"]} == {"seg1", "seg2"}
+
+
+def test_a_blank_view_leaves_its_markers_not_found_with_the_reason(scenes):
+    scene = scenes[1]
+    images = dict(scene.images)
+    images["side"] = np.zeros_like(images["side"])
+    result = Tracker(scene.rig).track(images)
+    for m in result.markers:
+        assert not m.found
+        assert m.reason == "not seen by camera side (no pixels of its colour)"
+        assert m.views == ("front",)
+    both = Tracker(scene.rig).track({k: np.full_like(v, 255) for k, v in scene.images.items()})
+    assert all(m.reason.startswith("not seen by cameras front (") for m in both.markers)
+
+
+def test_noise_and_truncated_images_never_crash(scenes):
+    scene = scenes[2]
+    rng = np.random.default_rng(4)
+    tracker = Tracker(scene.rig)
+    noise = {k: rng.integers(0, 256, v.shape, dtype=np.uint8) for k, v in scene.images.items()}
+    for m in tracker.track(noise).markers:
+        assert not m.found and m.reason
+    half = {k: v.copy() for k, v in scene.images.items()}
+    for v in half.values():
+        v[v.shape[0] // 2:] = 0
+    result = tracker.track(half)  # the lower half black: whatever was there is not found
+    for m, truth in zip(result.markers, scene.positions_mm, strict=True):
+        if m.found:
+            assert np.linalg.norm(m.position_mm - truth) < 0.5
+        else:
+            assert m.reason
+
+
+def three_camera_rig(sim_rig) -> object:
+    """The sim rig plus a third camera looking up at the robot from a diagonal."""
+    rvec, tvec = look_at((330.0, -330.0, 150.0), (0.0, 0.0, 110.0))
+    third = CameraSpec("diag", (1280, 720), ((1500.0, 0.0, 640.0), (0.0, 1500.0, 360.0), (0.0, 0.0, 1.0)),
+                       (-0.05, 0.02, 0.0, 0.0, 0.0), tuple(float(v) for v in rvec),
+                       tuple(float(v) for v in tvec))
+    return dataclasses.replace(sim_rig, cameras=(*sim_rig.cameras, third))
+
+
+def test_three_cameras_and_any_two_of_them(sim_rig):
+    rig = three_camera_rig(sim_rig)
+    scene = make_scene(rig, pcc_shape(rig, [15.0, 30.0], [60.0, -150.0], [77.0, 72.0]), seed=5)
+    result = Tracker(rig).track(scene.images)
+    for i, m in enumerate(result.markers):
+        assert m.found and m.views == ("front", "side", "diag")
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.2
+        assert angle_deg(m.axis, scene.axes[i]) < 0.4
+        assert set(m.view_reprojection_px) == {"front", "side", "diag"}
+    images = dict(scene.images)
+    images["front"] = np.zeros_like(images["front"])
+    pair = Tracker(rig).track(images)
+    for i, m in enumerate(pair.markers):
+        assert m.found and m.views == ("side", "diag")
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3
+
+
+def test_a_sequence_is_tracked_near_the_last_positions_and_recovers_from_jumps(sim_rig):
+    robot_shapes = [pcc_shape(sim_rig, [10.0 + k, 20.0 + 2 * k], [30.0, -90.0 + 5 * k], [78.0, 74.0])
+                    for k in range(3)]
+    jump = pcc_shape(sim_rig, [18.0, 45.0], [-150.0, 100.0], [76.0, 71.0])
+    scenes = [make_scene(sim_rig, s, seed=k) for k, s in enumerate([*robot_shapes, jump])]
+    tracker = Tracker(sim_rig)
+    cold = Tracker(sim_rig, dataclasses.replace(sim_rig.tracker, predict=False))
+    for scene in scenes:
+        a = tracker.track(scene.images)
+        b = cold.track(scene.images)
+        for i, (ma, mb) in enumerate(zip(a.markers, b.markers, strict=True)):
+            assert ma.found and mb.found
+            assert np.linalg.norm(ma.position_mm - scene.positions_mm[i]) < 0.2
+            # Searching the predicted region (profiles placed from a full-resolution blob)
+            # and warm-starting the fit change the result by a fraction of its error.
+            assert np.linalg.norm(ma.position_mm - mb.position_mm) < 0.05
+    tracker.reset()
+    assert tracker.track(scenes[0].images).markers[0].found
+
+
+def test_the_three_segment_rig(sim3_rig):
+    scene = make_scene(sim3_rig, pcc_shape(sim3_rig, [8.0, 20.0, 25.0], [0.0, 100.0, -60.0],
+                                           [78.0, 75.0, 74.0]), seed=1)
+    result = Tracker(sim3_rig).track(scene.images)
+    assert [m.name for m in result.markers] == ["seg1", "seg2", "seg3"]
+    for i, m in enumerate(result.markers):
+        assert m.found, m.reason
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3
+
+
+def test_bad_input_is_an_error(scenes):
+    scene = scenes[0]
+    tracker = Tracker(scene.rig)
+    with pytest.raises(TrackingError, match="no image for camera 'side'"):
+        tracker.track({"front": scene.images["front"]})
+    with pytest.raises(TrackingError, match="no camera named 'top'"):
+        tracker.track({**scene.images, "top": scene.images["front"]})
+    with pytest.raises(TrackingError, match="640x480"):
+        tracker.track({**scene.images, "side": np.zeros((480, 640, 3), np.uint8)})
+    with pytest.raises(TrackingError, match="mapping"):
+        tracker.track([scene.images["front"]])  # type: ignore[arg-type]
+
+
+def test_tracker_table_in_the_rig_file(sim_rig_text):
+    rig = parse_rig(sim_rig_text + "\n[tracker]\nrefine = false\nmax_reprojection_px = 2.5\n", "t.toml")
+    assert rig.tracker.refine is False and rig.tracker.max_reprojection_px == 2.5
+    assert rig.tracker.hue_tolerance_deg == 16.0  # the rest: defaults
+    with pytest.raises(RigFileError, match=r"t\.toml: tracker\.hue: unknown key"):
+        parse_rig(sim_rig_text + "\n[tracker]\nhue = 3\n", "t.toml")
+    with pytest.raises(RigFileError, match=r"t\.toml: tracker\.min_saturation: must be at most 1"):
+        parse_rig(sim_rig_text + "\n[tracker]\nmin_saturation = 2.0\n", "t.toml")
+
+
+def test_frame_result_helpers(scenes):
+    result = Tracker(scenes[3].rig).track(scenes[3].images)
+    assert isinstance(result, FrameResult)
+    assert result.positions_mm.shape == (2, 3) and result.axes.shape == (2, 3)
+    assert result.marker("seg2") is result.markers[1]
+    with pytest.raises(KeyError):
+        result.marker("nope")
