@@ -69,7 +69,7 @@ def test_axis_from_planes_round_trip_two_orthogonal_views(sim_rig):
     centres = np.array([[8.0, -2.0, 72.0], [-20.0, 15.0, 140.0]])
     axes = np.array([unit([0.3, 0.05, 1.0]), unit([-0.4, 0.5, 0.8])])
     c_px, d_px = image_axes(cams, centres, axes)
-    got = axis_from_planes(cams, c_px, d_px, centres)
+    got = axis_from_planes(cams, c_px, d_px)
     np.testing.assert_allclose(got, axes, atol=1e-5)
 
 
@@ -87,24 +87,24 @@ def test_axis_from_planes_recovers_the_axis_from_any_views_in_any_order(azimuths
     centres = np.array([[3.0, -4.0, 110.0]])
     axes = unit([tilt[0], tilt[1], 1.0])[None]
     c_px, d_px = image_axes(cams, centres, axes)
-    got = axis_from_planes(cams, c_px, d_px, centres)
+    got = axis_from_planes(cams, c_px, d_px)
     # The planes are spanned by a finite (10 px) step along the distorted image axis.
     np.testing.assert_allclose(got, axes, atol=1e-4)
     order = list(range(len(cams)))
     rnd.shuffle(order)
-    permuted = axis_from_planes([cams[i] for i in order], c_px[order], d_px[order], centres)
+    permuted = axis_from_planes([cams[i] for i in order], c_px[order], d_px[order])
     np.testing.assert_allclose(permuted, got, atol=1e-9)
     # Image directions given backwards (but consistently) flip the axis; lengths do not matter.
-    np.testing.assert_allclose(axis_from_planes(cams, c_px, -d_px, centres), -got, atol=1e-4)
+    np.testing.assert_allclose(axis_from_planes(cams, c_px, -d_px), -got, atol=1e-4)
 
 
 def test_axis_from_planes_checks_shapes_and_needs_two_views(sim_rig):
     cams = cameras_from_rig(sim_rig)
     with pytest.raises(ValueError, match="expected"):
-        axis_from_planes(cams, np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.zeros((2, 3)))
+        axis_from_planes(cams, np.zeros((1, 2, 2)), np.zeros((1, 2, 2)))
     c_px = np.full((2, 1, 2), np.nan)
     c_px[0, 0] = (640, 300)
-    assert np.isnan(axis_from_planes(cams, c_px, np.ones((2, 1, 2)), np.zeros((1, 3)))).all()
+    assert np.isnan(axis_from_planes(cams, c_px, np.ones((2, 1, 2)))).all()
 
 
 # -- the band-model fit ------------------------------------------------------------

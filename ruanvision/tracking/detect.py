@@ -284,13 +284,16 @@ def _runs(prof: F64) -> tuple[np.ndarray, np.ndarray]:
     holds the profile's peak; -1 where the run reaches the profile's end (the
     edge is not on the profile)."""
     P, S = prof.shape
+    rows = np.arange(P)
     peak_i = np.argmax(prof, axis=1)
-    peak = prof[np.arange(P), peak_i]
-    low = np.min(prof, axis=1)
-    below = prof < (0.5 * (peak + low))[:, None]
-    idx = np.arange(S)[None, :]
-    first = np.where(below & (idx < peak_i[:, None]), idx, -1).max(axis=1) + 1
-    last = np.where(below & (idx > peak_i[:, None]), idx, S).min(axis=1) - 1
+    below = prof < (0.5 * (prof[rows, peak_i] + prof.min(axis=1)))[:, None]
+    # Below-half samples before the peak, scanned backwards from it: the first one.
+    before = below & (np.arange(S)[None, :] < peak_i[:, None])
+    after = below & (np.arange(S)[None, :] > peak_i[:, None])
+    first = S - np.argmax(before[:, ::-1], axis=1)  # one past the last True before the peak
+    last = np.argmax(after, axis=1) - 1
+    first = np.where(before.any(axis=1), first, -1)
+    last = np.where(after.any(axis=1), last, -1)
     return np.where(first <= 0, -1, first), np.where(last >= S - 1, -1, last)
 
 
@@ -406,12 +409,13 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
             t_end.append(np.full(n_side, te))
         st0, dr = np.vstack(starts), np.vstack(dirs)
         spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-        sprof = _sample(signal, spts - origin)
-        # The derivative along each profile, from a smooth (Sobel) gradient image.
-        gx = cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-        gy = cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-        sgrad = (_sample(gx, spts - origin) * dr[:, 0:1]
-                 + _sample(gy, spts - origin) * dr[:, 1:2])
+        # The signal and its derivative along each profile, from a smooth (Sobel)
+        # gradient image, sampled together.
+        field = cv2.merge([signal, cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                           cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)])
+        sampled = _sample(field, spts - origin)
+        sprof = sampled[..., 0]
+        sgrad = sampled[..., 1] * dr[:, 0:1] + sampled[..., 2] * dr[:, 1:2]
         # The outermost band sample of each profile: the last above half the band's level.
         above = sprof >= 0.5 * inside_ref
         idx = np.arange(sprof.shape[1])[None, :]
@@ -478,19 +482,25 @@ def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:
     scale = float(np.abs(pts - mean).max()) or 1.0
     x, y = ((pts - mean) / scale).T
     D = np.column_stack([x * x, x * y, y * y, x, y, np.ones_like(x)])
-    a, b, c, d, e, f = np.linalg.svd(D, full_matrices=False)[2][-1]
+    a, b, c, d, e, f = (float(v) for v in np.linalg.eigh(D.T @ D)[1][:, 0])
     det = 4.0 * a * c - b * b
     if det <= 1e-9 * max(a * a + c * c, 1e-300):
         return None
-    x0, y0 = np.linalg.solve([[2 * a, b], [b, 2 * c]], [-d, -e])
-    # At the centre the conic is a x^2 + b x y + c y^2 = k.
+    x0, y0 = (b * e - 2.0 * c * d) / det, (b * d - 2.0 * a * e) / det
+    # At the centre the conic is a x^2 + b x y + c y^2 = k; its quadratic form's
+    # eigenvalues are the curvatures of the two axes.
     k = -(a * x0 * x0 + b * x0 * y0 + c * y0 * y0 + d * x0 + e * y0 + f)
-    vals, vecs = np.linalg.eigh(np.array([[a, b / 2], [b / 2, c]]))
-    if k == 0 or not (vals / k > 0).all():
+    mean_ac, half_diff = 0.5 * (a + c), math.hypot(0.5 * (a - c), 0.5 * b)
+    vals = (mean_ac - half_diff, mean_ac + half_diff)
+    if k == 0 or not (vals[0] / k > 0 and vals[1] / k > 0):
         return None
-    j = int(np.argmin(vals / k))  # the smallest curvature: the major axis
-    semi = math.sqrt(k / vals[j]) * scale
-    return mean + scale * np.array([x0, y0]), vecs[:, j] / np.linalg.norm(vecs[:, j]), 2.0 * semi
+    lam = vals[0] if vals[0] / k < vals[1] / k else vals[1]  # the major axis: least curved
+    # The eigenvector of [[a, b/2], [b/2, c]] for lam.
+    vec = np.array([b / 2, lam - a]) if abs(lam - a) + abs(b) > 1e-12 else np.array([1.0, 0.0])
+    if abs(lam - a) < abs(lam - c):
+        vec = np.array([lam - c, b / 2])
+    semi = math.sqrt(k / lam) * scale
+    return mean + scale * np.array([x0, y0]), vec / np.linalg.norm(vec), 2.0 * semi
 
 
 def _median(x: F64) -> float:

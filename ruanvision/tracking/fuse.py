@@ -44,52 +44,45 @@ def triangulate_centres(cameras: Sequence[Camera], centres_px: object) -> tuple[
 
 
 def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: object,
-                     centres_mm: object, step_px: float = 10.0) -> F64:
+                     step_px: float = 10.0) -> F64:
     """Axes from the planes each view's image axis spans with its camera centre.
 
     centres_px: (C, M, 2) distorted pixels, axis_dirs: (C, M, 2) unit image
-    directions (NaN = not seen), centres_mm: (M, 3) the triangulated centres
-    (for the sign). Returns (M, 3) unit axes, world frame, oriented so that
-    they point the way the image axes do; NaN with fewer than two views. With
+    directions (NaN = not seen). Each plane is spanned by the rays through the
+    centre and ``step_px`` along the axis (through the lens model). Returns
+    (M, 3) unit axes, world frame, oriented so that they point the way the
+    image axes do; NaN with fewer than two views. With
     more than two views the axis is the direction closest to lying in every
     plane (least squares on the planes' normals).
     """
     pc = np.asarray(centres_px, dtype=np.float64)
     ad = np.asarray(axis_dirs, dtype=np.float64)
-    X = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 3)
     n_cam = len(cameras)
     if pc.shape[0] != n_cam or pc.shape != ad.shape or pc.ndim != 3 or pc.shape[2] != 2:
         raise ValueError(f"centres_px and axis_dirs: expected ({n_cam}, M, 2), got "
                          f"{pc.shape} and {ad.shape}")
     M = pc.shape[1]
-    if X.shape[0] != M:
-        raise ValueError(f"centres_mm: expected ({M}, 3), got {X.shape}")
     normals = np.full((n_cam, M, 3), np.nan)
+    along = np.full((n_cam, M, 3), np.nan)  # world direction the image axis turns the ray
     for c, cam in enumerate(cameras):
         ok = np.isfinite(pc[c]).all(axis=1) & np.isfinite(ad[c]).all(axis=1)
         if not ok.any():
             continue
-        a = cam.rays(pc[c][ok])
-        b = cam.rays(pc[c][ok] + step_px * ad[c][ok])
+        rays = cam.rays(np.vstack([pc[c][ok], pc[c][ok] + step_px * ad[c][ok]]))
+        a, b = rays[: ok.sum()], rays[ok.sum():]
         n = np.cross(a, b)
         normals[c, ok] = n / np.linalg.norm(n, axis=1, keepdims=True)
+        along[c, ok] = b - a
     out = np.full((M, 3), np.nan)
     for m in range(M):
-        N = normals[:, m]
-        N = N[np.isfinite(N).all(axis=1)]
-        if len(N) < 2:
+        seen = np.isfinite(normals[:, m]).all(axis=1)
+        if seen.sum() < 2:
             continue
-        u = np.linalg.svd(N)[2][-1]
-        # Orientation: the axis must point the way the image axes do.
-        if np.isfinite(X[m]).all():
-            vote = 0.0
-            for c, cam in enumerate(cameras):
-                if np.isfinite(ad[c, m]).all():
-                    px = cam.project(np.vstack([X[m], X[m] + u]))
-                    if np.isfinite(px).all():
-                        vote += float(np.dot(px[1] - px[0], ad[c, m]))
-            if vote < 0:
-                u = -u
+        u = np.linalg.svd(normals[seen, m])[2][-1]
+        # Orientation: the axis must point the way the image axes do (it lies in
+        # each plane, where the image axis turns the ray along ``along``).
+        if float(np.sum(along[seen, m] @ u)) < 0:
+            u = -u
         out[m] = u
     return out
 
@@ -99,7 +92,7 @@ def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: o
 _ARC, _LINE = 0, 1
 _N_PAR = 8  # centre (3), axis (2), half-width, bend (2)
 _GRID = 13  # samples of each arc for the closest-point search
-_NEWTON = 3
+_NEWTON = 2  # Gauss-Newton steps from the nearest grid sample
 # Weak prior on the local bend (1/mm): a bend of this size costs one pixel^2.
 _BEND_SCALE = 0.02
 # Edge points further off the model than this (px) count linearly, not squared.
@@ -563,18 +556,21 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
         raise ValueError(f"refine_bands: unknown solver {solver!r}")
     r = prob.residuals(x)
     c, u, bend, h = prob.solution(x)
+    # RMS per marker and per (marker, view) over the points kept.
+    V = len(cameras)
+    key = prob.pt_m * V + prob.pt_v
+    w = prob.active.astype(np.float64)
+    n_mv = np.bincount(key, weights=w, minlength=M * V).reshape(M, V)
+    ss_mv = np.bincount(key, weights=w * r * r, minlength=M * V).reshape(M, V)
+    n_all = np.bincount(prob.pt_m, minlength=M)
     out = []
     for m in range(M):
-        mine = (prob.pt_m == m) & prob.active
-        rms = float(np.sqrt(np.mean(r[mine] ** 2))) if mine.any() else math.nan
-        per_view = {}
-        for v in np.unique(prob.pt_v[mine]):
-            sel = mine & (prob.pt_v == v)
-            per_view[int(v)] = float(np.sqrt(np.mean(r[sel] ** 2)))
-        n_all = int((prob.pt_m == m).sum())
-        enough = int(mine.sum()) >= 2 * _N_PAR
+        n_m = float(n_mv[m].sum())
+        rms = math.sqrt(ss_mv[m].sum() / n_m) if n_m else math.nan
+        per_view = {v: math.sqrt(ss_mv[m, v] / n_mv[m, v]) for v in range(V) if n_mv[m, v]}
+        enough = n_m >= 2 * _N_PAR
         out.append(BandFit(c[m].copy(), u[m].copy(), float(h[m]), bend[m].copy(), rms, per_view,
-                           int(mine.sum()), n_all - int(mine.sum()), bool(ok[m]) and enough,
+                           int(n_m), int(n_all[m] - n_m), bool(ok[m]) and enough,
                            msg[m] if enough else "too few edge points"))
     return out
 

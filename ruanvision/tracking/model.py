@@ -152,24 +152,41 @@ def band_box_px(camera: Camera, centre_mm: object, axis: object, radius_mm: floa
                 half_width_mm: float) -> F64:
     """(4,) [x0, y0, x1, y1] pixel bounds of a band's whole slice (both edge
     circles, far halves included) in ``camera``; NaN if any of it is behind."""
-    c = np.asarray(centre_mm, dtype=np.float64).reshape(3)
-    u = np.asarray(axis, dtype=np.float64).reshape(3)
-    u = u / math.sqrt(float(u @ u))
-    e1 = np.array([u[1], -u[0], 0.0]) if abs(u[2]) < 0.9 else np.array([0.0, u[2], -u[1]])
-    e1 /= math.sqrt(float(e1 @ e1))
-    e2 = np.array([u[1] * e1[2] - u[2] * e1[1], u[2] * e1[0] - u[0] * e1[2],
-                   u[0] * e1[1] - u[1] * e1[0]])
-    ring = radius_mm * (_COS16[:, None] * e1 + _SIN16[:, None] * e2)
-    pts = np.vstack([c - half_width_mm * u + ring, c + half_width_mm * u + ring])
+    boxes, _ = band_boxes_px(camera, np.reshape(centre_mm, (1, 3)), np.reshape(axis, (1, 3)),
+                             [radius_mm], [half_width_mm])
+    return boxes[0]
+
+
+def band_boxes_px(camera: Camera, centres_mm: F64, axes: F64, radii_mm: object,
+                  half_widths_mm: object) -> tuple[F64, F64]:
+    """Pixel bounds (M, 4) [x0, y0, x1, y1] of M bands' whole slices, and their
+    centres' images (M, 2), in one projection; NaN rows for bands partly behind
+    the camera."""
+    c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 3)
+    u = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    u = u / np.linalg.norm(u, axis=1, keepdims=True)
+    M = len(c)
+    r = np.asarray(radii_mm, dtype=np.float64).reshape(M, 1, 1)
+    h = np.asarray(half_widths_mm, dtype=np.float64).reshape(M, 1, 1)
+    helper = np.where(np.abs(u[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(u, e1)
+    ring = r * (_COS16[None, :, None] * e1[:, None] + _SIN16[None, :, None] * e2[:, None])
+    pts = np.concatenate([c[:, None] - h * u[:, None] + ring, c[:, None] + h * u[:, None] + ring,
+                          c[:, None]], axis=1)  # (M, 33, 3)
     cam_z = (pts - camera.center_mm) @ camera.optical_axis
-    if not (cam_z > 1e-6).all():
-        return np.full(4, np.nan)
+    ahead = (cam_z > 1e-6).all(axis=1)
     px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), camera.rvec, camera.tvec_mm, camera.K,
                               camera.dist)
-    px = px.reshape(-1, 2)
+    px = px.reshape(M, -1, 2)
+    lo, hi = px[:, :-1].min(axis=1), px[:, :-1].max(axis=1)
     # The 16-gon's sides cut inside the circle by r (1 - cos(pi/16)): under 2 %.
-    pad = 0.02 * 0.5 * float(np.ptp(px[:, 0]) + np.ptp(px[:, 1]))
-    return np.concatenate([px.min(axis=0) - pad, px.max(axis=0) + pad])
+    pad = 0.01 * ((hi - lo).sum(axis=1, keepdims=True))
+    boxes = np.concatenate([lo - pad, hi + pad], axis=1)
+    boxes[~ahead] = np.nan
+    centre_px = np.where(ahead[:, None], px[:, -1], np.nan)
+    return boxes, centre_px
 
 
 _ANG16 = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)

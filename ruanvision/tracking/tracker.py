@@ -28,7 +28,7 @@ from ..rig import Rig
 from ..settings import TrackerSettings
 from .detect import BandDetection, ViewDetections, colour_groups, detect_view
 from .fuse import BandFit, ViewEdges, axis_from_planes, refine_bands, triangulate_centres
-from .model import band_box_px, marker_models
+from .model import band_boxes_px, marker_models
 
 _NAN3 = np.full(3, np.nan)
 
@@ -150,7 +150,7 @@ class Tracker:
         # starts from the rectangles' centres, which tilt biases less.
         start = centres if s.refine else centroids
         pos, n_views = triangulate_centres(self.cameras, start)
-        ax = axis_from_planes(self.cameras, start, dirs, pos)
+        ax = axis_from_planes(self.cameras, start, dirs)
         t2 = time.perf_counter()
 
         results: list[MarkerResult | None] = [None] * M
@@ -196,23 +196,17 @@ class Tracker:
         w, h = cam.size_px
         margin = self.settings.roi_margin_px
         rois: dict[int, tuple[int, int, int, int]] = {}
-        expected: dict[str, F64] = {}
+        known = [m for m in self.models if m.name in self._last]
+        lasts = [self._last[m.name] for m in known]
+        all_boxes, centres = band_boxes_px(
+            cam, np.array([la.centre_mm for la in lasts]), np.array([la.axis for la in lasts]),
+            [m.radius_mm for m in known], [la.half_width_mm for la in lasts])
+        box_of = {m.name: all_boxes[k] for k, m in enumerate(known)}
+        expected = {m.name: centres[k] for k, m in enumerate(known)}
         for gi, group in enumerate(self.groups):
-            boxes: list[F64] = []
-            for m in group.markers:
-                last = self._last.get(m.name)
-                if last is None:
-                    boxes = []
-                    break
-                box = band_box_px(cam, last.centre_mm, last.axis, m.radius_mm, last.half_width_mm)
-                if not np.isfinite(box).all():
-                    boxes = []
-                    break
-                boxes.append(box)
-                expected[m.name] = cam.project(last.centre_mm[None])[0]
-            if not boxes:
+            if not all(m.name in box_of and np.isfinite(box_of[m.name]).all() for m in group.markers):
                 continue
-            b = np.array(boxes)
+            b = np.array([box_of[m.name] for m in group.markers])
             x0 = int(max(0, math.floor(b[:, 0].min() - margin)))
             y0 = int(max(0, math.floor(b[:, 1].min() - margin)))
             x1 = int(min(w, math.ceil(b[:, 2].max() + margin) + 1))
