@@ -10,7 +10,15 @@ from hypothesis import strategies as st
 
 from ruanvision.geometry.camera import Camera, cameras_from_rig, look_at
 from ruanvision.tracking.fuse import ViewEdges, axis_from_planes, refine_bands, triangulate_centres
-from ruanvision.tracking.model import BOTTOM, SIDE, TOP, MarkerModel, Occluder, band_curves_mm
+from ruanvision.tracking.model import (
+    BOTTOM,
+    SIDE,
+    TOP,
+    MarkerModel,
+    Occluder,
+    band_curves_mm,
+    band_outline_px,
+)
 
 DIST = [-0.09, 0.06, 0.0004, -0.0003, 0.0]
 
@@ -122,6 +130,19 @@ def synthetic_edges(cam: Camera, view: int, centre, axis, radius, half_width, no
     if noise_px:
         p = p + rng.normal(0.0, noise_px, p.shape)
     return ViewEdges(view, p, np.concatenate(kinds))
+
+
+def test_band_outline_runs_through_the_visible_edges():
+    cam = camera_at("front", 90)
+    centre, axis = np.array([2.0, 1.0, 120.0]), unit([0.3, -0.2, 1.0])
+    outline = band_outline_px(cam, centre, axis, 15.0, 3.0)
+    edges = synthetic_edges(cam, 0, centre, axis, 15.0, 3.0)
+    poly = outline.astype(np.float32).reshape(-1, 1, 2)
+    d = [abs(cv2.pointPolygonTest(poly, (float(x), float(y)), True)) for x, y in edges.points_px]
+    assert max(d) < 0.05  # every edge point on the outline
+    # Its extent along the band: the body's diameter at the band's distance.
+    span = np.ptp(outline @ np.array([1.0, 0.0]))
+    assert span == pytest.approx(30.0 * 1500.0 / np.linalg.norm(cam.center_mm - centre), rel=0.03)
 
 
 def model(name="m", occluders=()) -> MarkerModel:

@@ -1,10 +1,13 @@
 """The ring band as a 3-D object, and what a camera sees of it.
 
-A band is a slice of the body's cylinder: radius ``radius_mm``, centre ``c``
-(the backbone point at the band's centre, world mm), axis ``u`` (unit, away
-from the base) and half-width ``h`` along ``u``. Its two edges are circles of
-radius ``radius_mm`` centred at ``c -/+ h u`` (the *top* edge toward the base,
-the *bottom* edge away from it).
+A band is a slice of the body's tube: radius ``radius_mm``, centre ``c`` (the
+backbone point at the band's centre, world mm), axis ``u`` (unit, away from
+the base) and half-width ``h`` along the backbone. Its two edges are circles of
+radius ``radius_mm`` centred on the backbone ``h`` before and after ``c`` (the
+*top* edge toward the base, the *bottom* edge away from it), each normal to
+the backbone there: on a bent segment the two are tilted against each other,
+which the fit (:mod:`~ruanvision.tracking.fuse`) models with a local bend; the
+helpers here draw the straight slice.
 
 From a camera only the near half of the slice is visible: the surface whose
 outward normal faces the camera. Its image is bounded by the near arcs of the
@@ -22,8 +25,6 @@ Positions in mm (world frame unless a name says ``_cam``), images in pixels.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -191,22 +192,3 @@ def band_boxes_px(camera: Camera, centres_mm: F64, axes: F64, radii_mm: object,
 
 _ANG16 = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
 _COS16, _SIN16 = np.cos(_ANG16), np.sin(_ANG16)
-
-
-def polyline_distance_px(points_px: object, polyline_px: object) -> F64:
-    """(N,) distance of each point to a polyline (K, 2) (closed or not, as given)."""
-    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
-    poly = np.asarray(polyline_px, dtype=np.float64).reshape(-1, 2)
-    a, b = poly[:-1], poly[1:]
-    ab = b - a
-    t = np.einsum("nkd,kd->nk", p[:, None, :] - a[None], ab) / np.maximum(
-        np.einsum("kd,kd->k", ab, ab), 1e-18)
-    t = np.clip(t, 0.0, 1.0)
-    foot = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(p[:, None, :] - foot, axis=2).min(axis=1)
-
-
-def rest_pose(models: Sequence[MarkerModel]) -> tuple[F64, F64]:
-    """(M, 3) positions and axes of the markers on the straight robot at rest."""
-    pos = np.array([[0.0, 0.0, m.material_mm] for m in models]).reshape(-1, 3)
-    return pos, np.tile([0.0, 0.0, 1.0], (len(models), 1))

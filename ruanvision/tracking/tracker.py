@@ -120,6 +120,7 @@ class Tracker:
         self.models = marker_models(rig, self.settings)
         self.groups = colour_groups(self.models, self.settings)
         self._last: dict[str, _Last] = {}
+        self._fits: dict[int, BandFit] = {}  # this frame's, by marker index
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole."""
@@ -233,7 +234,7 @@ class Tracker:
         pending = list(idx)
         # Views each marker may use; a view is dropped when it alone spoils the fit.
         use = {i: [c for c, v in enumerate(views) if self.models[i].name in v.bands] for i in idx}
-        self._fits: dict[int, BandFit] = {}
+        self._fits = {}
         while pending:
             models = [self.models[i] for i in pending]
             edges = []
@@ -298,7 +299,7 @@ class Tracker:
                             2.0 * fit.half_width_mm, per_view)
 
     def _remember(self, results: list[MarkerResult | None], pos: F64, ax: F64) -> None:
-        fits = getattr(self, "_fits", {})
+        fits = self._fits
         for i, r in enumerate(results):
             if r is not None and r.found:
                 h = r.width_mm / 2 if np.isfinite(r.width_mm) else self.models[i].half_width_mm
