@@ -12,7 +12,8 @@ before every frame: every band searched in the whole image).
 
 Single-threaded: OpenCV, OpenBLAS and OpenMP are held to one thread. Prints
 pairs per second from the wall clock and from the process's CPU time (the
-two differ when other work shares the machine), and the time per stage.
+two differ when other work shares the machine; the verdict goes by CPU time),
+and the wall time per stage (as FrameResult.timing_s reports it).
 Target: at least 100 stereo pairs per second at 1280x720 when tracking a sequence.
 """
 
@@ -125,7 +126,7 @@ def main() -> None:
                 stages[k] += info["stages"][k]
         n = len(frames) * passes
         best_wall = min(walls) / len(frames)
-        results[label] = len(frames) / min(walls)
+        results[label] = (len(frames) / min(walls), len(frames) * passes / sum(cpus))
         print(f"\n{label}: {n} pairs ({passes} pass(es)), markers found {found}/{n * n_markers}")
         print(f"  {1.0 / best_wall:6.1f} pairs/s wall (best pass), {len(frames) * passes / sum(walls):6.1f} "
               f"mean; {len(frames) * passes / sum(cpus):6.1f} pairs/s of CPU time")
@@ -133,9 +134,13 @@ def main() -> None:
             v = [x * 1e3 for x in stages[k]]
             print(f"  {k:7s} mean {statistics.mean(v):6.2f} ms  median {statistics.median(v):6.2f} ms  "
                   f"p95 {sorted(v)[int(0.95 * (len(v) - 1))]:6.2f} ms")
-    ok = results["sequence"] >= 100.0
+    wall_rate, cpu_rate = results["sequence"]
+    ok = cpu_rate >= 100.0
+    # The verdict goes by CPU time: what one core spends per pair whatever else
+    # runs on the machine (the wall clock, printed too, only adds waiting).
     print(f"\ntarget (>= 100 stereo pairs/s tracking a sequence at 1280x720, one core): "
-          f"{'met' if ok else 'NOT met'} ({results['sequence']:.0f} pairs/s)")
+          f"{'met' if ok else 'NOT met'} ({cpu_rate:.0f} pairs/s of CPU time; wall clock "
+          f"{wall_rate:.0f} pairs/s, best pass)")
     sys.exit(0 if ok else 1)
 
 
