@@ -589,7 +589,22 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 missing[m.name] = "no blob of its colour large enough"
             else:
                 missing[m.name] = "no pixels of its colour"
+    if missing:
+        hint = _exposure_hint(image, step, settings)
+        if hint:
+            missing = {k: f"{v}; {hint}" for k, v in missing.items()}
     return ViewDetections(camera.name, bands, missing)
+
+
+def _exposure_hint(image: np.ndarray, step: int, settings: TrackerSettings) -> str:
+    """Why a whole image may hide its bands: too dark, or washed out ("" if neither)."""
+    small = image[::4 * step, ::4 * step]
+    brightest = small.max(axis=2)
+    if float(np.percentile(brightest, 99.5)) < 2.0 * settings.min_value * 255:
+        return f"the image is nearly black (brightest {int(brightest.max())} of 255)"
+    if float((brightest >= 250).mean()) > 0.5:
+        return "the image is over-exposed (most of it at full white)"
+    return ""
 
 
 def _drop_duplicates(found: list[BandDetection]) -> list[BandDetection]:
