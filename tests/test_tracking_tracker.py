@@ -69,7 +69,8 @@ def test_a_blank_view_leaves_its_markers_not_found_with_the_reason(scenes):
     result = Tracker(scene.rig).track(images)
     for m in result.markers:
         assert not m.found
-        assert m.reason == "not seen by camera side (no pixels of its colour; the image is nearly black (brightest 0 of 255))"
+        assert m.reason == ("not seen by camera side (no pixels of its colour; the image is nearly "
+                            "black (brightest 0 of 255))")
         assert m.views == ("front",)
     both = Tracker(scene.rig).track({k: np.full_like(v, 255) for k, v in scene.images.items()})
     for m in both.markers:
