@@ -83,7 +83,8 @@ def test_markers_not_found_still_exit_0_with_reasons(capsys, images):
     assert [m["name"] for m in markers] == ["seg1", "seg2"]
     for m in markers:
         assert m == {"name": m["name"], "found": False,
-                     "reason": "not seen by camera side (no pixels of its colour; the image is nearly black (brightest 0 of 255))"}
+                     "reason": "not seen by camera side (no pixels of its colour; the image is nearly "
+                               "black (brightest 0 of 255))"}
     code, out, _ = run(capsys, "--image", f"front={paths['front']}", "--image",
                        f"side={folder / 'black.png'}")
     assert code == 0 and "not seen by camera side" in out

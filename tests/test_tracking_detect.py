@@ -135,7 +135,8 @@ def test_bad_images_give_reasons_not_crashes(sim_rig, scene, setup):
     seg2 = detect_view(half, cam, groups, sim_rig.tracker).bands["seg2"]
     half[int(seg2.centroid_px[1]):] = 0  # cut right through seg2's band
     cases = {
-        "blank": (np.zeros((h, w, 3), np.uint8), "no pixels of its colour; the image is nearly black (brightest 0 of 255)"),
+        "blank": (np.zeros((h, w, 3), np.uint8),
+                  "no pixels of its colour; the image is nearly black (brightest 0 of 255)"),
         "grey": (np.full((h, w, 3), 128, np.uint8), "no pixels of its colour"),
         "white": (np.full((h, w, 3), 255, np.uint8),
                   "no pixels of its colour; the image is over-exposed (most of it at full white)"),

@@ -153,8 +153,9 @@ def band_box_px(camera: Camera, centre_mm: object, axis: object, radius_mm: floa
                 half_width_mm: float) -> F64:
     """(4,) [x0, y0, x1, y1] pixel bounds of a band's whole slice (both edge
     circles, far halves included) in ``camera``; NaN if any of it is behind."""
-    boxes, _ = band_boxes_px(camera, np.reshape(centre_mm, (1, 3)), np.reshape(axis, (1, 3)),
-                             [radius_mm], [half_width_mm])
+    c = np.asarray(centre_mm, dtype=np.float64).reshape(1, 3)
+    u = np.asarray(axis, dtype=np.float64).reshape(1, 3)
+    boxes, _ = band_boxes_px(camera, c, u, [radius_mm], [half_width_mm])
     return boxes[0]
 
 
@@ -177,7 +178,7 @@ def band_boxes_px(camera: Camera, centres_mm: F64, axes: F64, radii_mm: object,
     pts = np.concatenate([c[:, None] - h * u[:, None] + ring, c[:, None] + h * u[:, None] + ring,
                           c[:, None]], axis=1)  # (M, 33, 3)
     cam_z = (pts - camera.center_mm) @ camera.optical_axis
-    ahead = (cam_z > 1e-6).all(axis=1)
+    ahead: np.ndarray = np.asarray((cam_z > 1e-6).all(axis=1))
     px, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), camera.rvec, camera.tvec_mm, camera.K,
                               camera.dist)
     px = px.reshape(M, -1, 2)
