@@ -95,6 +95,9 @@ _GRID = 13  # samples of each arc for the closest-point search
 _NEWTON = 2  # Gauss-Newton steps from the nearest grid sample
 # Weak prior on the local bend (1/mm): a bend of this size costs one pixel^2.
 _BEND_SCALE = 0.02
+# A fit has converged when a step moves the band by less: what is left to the
+# minimum is then a few um and hundredths of a degree, which no image can tell.
+_STEP_MM, _STEP_RAD = 0.01, 1e-4
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
 
@@ -591,7 +594,8 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
                          warm: bool = False) -> tuple[F64, list[bool], list[str]]:
     """Damped Gauss-Newton, one damping factor per marker (their blocks are
     independent). A marker has converged when a step moves its centre and
-    width by under 5 um and its axis by under 5e-5 rad (0.003 degrees: far
+    width by under 10 um and its axis by under 1e-4 rad (0.006 degrees: the
+    fit is then within a few um and hundredths of a degree of its minimum, far
     below what the images can tell), or the cost stops falling."""
     M = prob.M
     x = x0.copy()
@@ -644,8 +648,8 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         # Accepted markers take their step; the others keep theirs (their
         # residuals do not depend on another marker's parameters).
         x_new = np.where(np.repeat(better, _N_PAR), x_try, x)
-        small = ((np.abs(step[:, [0, 1, 2, 5]]).max(axis=1) < 5e-3)
-                 & (np.abs(step[:, 3:5]).max(axis=1) < 5e-5))
+        small = ((np.abs(step[:, [0, 1, 2, 5]]).max(axis=1) < _STEP_MM)
+                 & (np.abs(step[:, 3:5]).max(axis=1) < _STEP_RAD))
         flat = better & (cost - cost_try <= 1e-7 * np.maximum(cost, 1e-12))
         lam = np.where(better, lam / 3.0, lam * 5.0)
         # A small step ends a marker's fit whether or not it lowered the cost
