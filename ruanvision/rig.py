@@ -14,8 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RigFileError
-from .settings import (CampaignSettings, DriverSettings, ModelSettings, SimSettings,
-                       TrackerSettings)
+from .settings import CampaignSettings, DriverSettings, ModelSettings, SimSettings, TrackerSettings
 from .tables import TableReader, load_section
 
 DEFAULT_RIG_NAME = "ruan-sim.toml"

@@ -9,10 +9,10 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from tracking_helpers import REPO_ROOT
 
 from ruanvision.cli import main
 from ruanvision.sim.scenes import make_scene, pcc_shape
+from tests.tracking_helpers import REPO_ROOT
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from tracking_helpers import angle_deg, signed_distance_px, true_outline_px
 
 from ruanvision.errors import TrackingError
 from ruanvision.geometry.camera import cameras_from_rig
@@ -14,6 +13,7 @@ from ruanvision.rig import parse_rig
 from ruanvision.sim.scenes import make_scene, marker_material_mm, pcc_shape
 from ruanvision.tracking.detect import colour_groups, detect_view
 from ruanvision.tracking.model import BOTTOM, SIDE, TOP, marker_models
+from tests.tracking_helpers import angle_deg, signed_distance_px, true_outline_px
 
 # Segment 1 bent 14 deg toward +x (away from the side camera), segment 2 bent back and
 # toward -y: every band seen from a few degrees to ~25 degrees off edge-on.

@@ -6,13 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from tracking_helpers import angle_deg
 
 from ruanvision.errors import RigFileError, TrackingError
 from ruanvision.geometry.camera import look_at
 from ruanvision.rig import CameraSpec, parse_rig
 from ruanvision.sim.scenes import make_scene, pcc_shape, random_scene
 from ruanvision.tracking import FrameResult, MarkerResult, Tracker
+from tests.tracking_helpers import angle_deg
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,7 @@ import json
 from typing import Any
 
 from ..rig import resolve_rig, resolve_rig_path
-from ..settings import (CampaignSettings, DriverSettings, ModelSettings, SimSettings,
-                        TrackerSettings)
+from ..settings import CampaignSettings, DriverSettings, ModelSettings, SimSettings, TrackerSettings
 from ..tables import describe_section
 from . import add_rig_argument
 

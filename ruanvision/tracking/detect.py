@@ -589,10 +589,11 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 missing[m.name] = "no blob of its colour large enough"
             else:
                 missing[m.name] = "no pixels of its colour"
-    if missing:
+    if any(not v.startswith("band cut") for v in missing.values()):
         hint = _exposure_hint(image, step, settings)
         if hint:
-            missing = {k: f"{v}; {hint}" for k, v in missing.items()}
+            missing = {k: v if v.startswith("band cut") else f"{v}; {hint}"
+                       for k, v in missing.items()}
     return ViewDetections(camera.name, bands, missing)
 
 
@@ -600,7 +601,7 @@ def _exposure_hint(image: np.ndarray, step: int, settings: TrackerSettings) -> s
     """Why a whole image may hide its bands: too dark, or washed out ("" if neither)."""
     small = image[::4 * step, ::4 * step]
     brightest = small.max(axis=2)
-    if float(np.percentile(brightest, 99.5)) < 2.0 * settings.min_value * 255:
+    if int(brightest.max()) < 2.0 * settings.min_value * 255:
         return f"the image is nearly black (brightest {int(brightest.max())} of 255)"
     if float((brightest >= 250).mean()) > 0.5:
         return "the image is over-exposed (most of it at full white)"
