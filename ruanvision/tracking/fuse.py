@@ -3,9 +3,11 @@
 Two stages:
 
 - **Linear** (the paper's method, and the refinement's starting point): the
-  band centre triangulated from its image in every view (DLT on undistorted
-  coordinates), and the axis as the intersection of the planes that each
-  view's image axis spans with its camera centre.
+  band's image centre triangulated from every view (DLT on undistorted
+  coordinates; the paper's method takes the blobs' centroids, the refinement
+  starts from the rectangles' centres, which tilt biases less), and the axis
+  as the intersection of the planes that each view's image axis spans with its
+  camera centre.
 - **Refined**: the band model (:mod:`ruanvision.tracking.model`: a slice of
   the body's tube, bent with the segment, its visible outline and the joint
   discs that may hide an edge) fitted by least squares to the sub-pixel edge
