@@ -96,7 +96,7 @@ def scale_resolution(rig: Rig, size_px: tuple[int, int]) -> Rig:
         # Pixel centres: (u + 0.5) scales, not u.
         K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
         K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-        cams.append(dataclasses.replace(c, size_px=size_px, K=_tuple2(K2)))  # type: ignore[arg-type]
+        cams.append(dataclasses.replace(c, size_px=size_px, K=_tuple2(K2)))
     return dataclasses.replace(rig, cameras=tuple(cams))
 
 
