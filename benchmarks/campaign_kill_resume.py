@@ -43,20 +43,26 @@ def main() -> None:
         base += ["--speed", str(args.speed)]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "campaign"
-        first = True
-        for k in range(args.kills):
-            cmd = base + (["--out", str(folder)] if first else ["--resume", str(folder)])
-            first = False
+        kills = 0
+        while kills < args.kills:
+            started = (folder / "journal.jsonl").exists()
+            cmd = [*base, "--resume", str(folder)] if started else [*base, "--out", str(folder)]
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
             delay = rng.uniform(0.5, 6.0)
             time.sleep(delay)
             if proc.poll() is not None:
-                print(f"kill {k + 1}: the campaign had already finished")
+                err = proc.stderr.read().decode().strip()
+                proc.stderr.close()
+                if proc.returncode != 0:
+                    sys.exit(f"the campaign stopped by itself ({proc.returncode}): {err}")
+                print(f"kill {kills + 1}: the campaign had already finished")
                 break
             proc.send_signal(signal.SIGKILL)
             proc.wait()
             proc.stderr.close()
-            print(f"kill {k + 1}: SIGKILL after {delay:.1f} s, {committed(folder)} steps committed")
+            kills += 1
+            print(f"kill {kills}: SIGKILL after {delay:.1f} s "
+                  f"({'resumed' if started else 'new'} run), {committed(folder)} steps committed")
         proc = subprocess.run([*base, "--resume", str(folder), "--json"], capture_output=True,
                               text=True, env=env)
         if proc.returncode != 0:

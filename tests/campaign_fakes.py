@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ruanvision.configs import Configuration, check_mask
+from ruanvision.errors import DriverDisconnected
 from ruanvision.geometry.camera import Camera
 from ruanvision.hardware.cameras import Frames
 from ruanvision.sim.cameras import SimCameraSource
@@ -21,9 +22,13 @@ class FakeDriver:
     calls: list[tuple[str, int]] = field(default_factory=list)
     on_since: float | None = None
     longest_on_s: float = 0.0
+    unplug_at: int | None = None  # the n-th set_springs finds the cable pulled
 
     def set_springs(self, config: Configuration) -> None:
         check_mask(config.mask, config.n_segments)
+        if self.unplug_at is not None and sum(c[0] == "set" for c in self.calls) + 1 >= self.unplug_at:
+            self.robot.set_springs(0, self.clock.now())  # the board's watchdog
+            raise DriverDisconnected("/dev/ttyACM0: the port went away (cable pulled?)")
         self.calls.append(("set", config.mask))
         self.robot.set_springs(config.mask, self.clock.now())
         self.on_since = self.clock.now() if config.mask else None

@@ -160,3 +160,22 @@ def test_the_campaign_starts_by_checking_the_rest_pose(tmp_path, sim_rig):
     assert len(warnings) == 1 and "drift" in warnings[0].lower()
     events = read_journal(tmp_path / "drift" / "journal.jsonl").events
     assert next(e for e in events if e["kind"] == "rest_check")["check"]["status"] == "drifted"
+
+
+def test_a_pulled_cable_stops_the_campaign_with_its_steps_kept(tmp_path, sim_rig, capsys):
+    from ruanvision.errors import DriverDisconnected
+
+    plan = build_plan(2, sim_rig.campaign, CONFIGS)
+    hw, driver, *_ = make_hardware(sim_rig)
+    driver.unplug_at = 3
+    camp = session.create(tmp_path / "c", sim_rig, plan, hw.description)
+    with pytest.raises(DriverDisconnected):
+        session.run(camp, hw)
+    contents = read_journal(tmp_path / "c" / "journal.jsonl")
+    assert sorted(contents.done) == [0, 1]
+    assert "cable pulled" in contents.events[-1]["detail"]
+    assert driver.robot.mask == 0
+    camp2, contents2 = session.load(tmp_path / "c")
+    hw2, *_ = make_hardware(camp2.rig)
+    session.run(camp2, hw2, resumed=contents2)
+    assert sorted(read_journal(tmp_path / "c" / "journal.jsonl").done) == [0, 1, 2, 3]

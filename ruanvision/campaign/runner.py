@@ -324,7 +324,13 @@ def decode_jpeg(data: bytes) -> np.ndarray:
 
 
 def _jpeg(image: np.ndarray, quality: int) -> bytes:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    # Full-resolution chroma (4:4:4): the tracker finds band edges in the colour signal,
+    # which the usual 4:2:0 subsampling blurs. Measured on re-tracked frames at quality 92:
+    # 0.056 mm RMS with 4:4:4 against 0.075 mm with 4:2:0 (0.034 mm on the raw frames),
+    # for 0.73 MB of recording per configuration instead of 0.56.
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality),
+              cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
+    ok, buf = cv2.imencode(".jpg", image, params)
     if not ok:
         raise CampaignError("cannot encode a frame as JPEG")
     return buf.tobytes()

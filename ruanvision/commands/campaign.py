@@ -15,7 +15,7 @@ from typing import Any
 from ..campaign import session
 from ..campaign.plan import Plan, Step, build_plan, format_duration
 from ..campaign.runner import Progress, Terminated
-from ..errors import CampaignError
+from ..errors import CameraError, CampaignError, DriverError
 from ..hardware.cameras import FileCameras, OpenCVCameras, device_spec, parse_assignments
 from ..rig import Rig, resolve_rig
 from ..sim.clock import SimClock, WallClock
@@ -232,6 +232,14 @@ def run_campaign(args: argparse.Namespace) -> int:
                              check_rest=not args.no_rest_check,
                              warn=lambda text: bar.bar.write(f"ruanvision: warning: {text}",
                                                              file=sys.stderr))
+    except (DriverError, CameraError) as exc:
+        # The hardware failed mid-run (a cable pulled, a camera gone): not a user mistake.
+        bar.close()
+        print(f"ruanvision: campaign stopped: {exc}; springs are off (the board switches "
+              f"everything off 1 s after the host falls silent); the completed steps are in "
+              f"{camp.folder}; continue with: ruanvision campaign --resume {camp.folder}",
+              file=sys.stderr)
+        return 1
     except (KeyboardInterrupt, Terminated) as exc:
         bar.close()
         print(f"ruanvision: campaign stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
