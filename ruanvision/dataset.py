@@ -128,29 +128,15 @@ def build(contents: JournalContents, where: str = "journal") -> Dataset:
             row[f"{name}_n"] = len(p)
         fit = fit_arcs(pcc, med_p, med_a)
         for seg in fit.segments:
-            k = seg.segment
-            phi = seg.phi_deg if seg.phi_defined else np.nan
-            row[f"s{k}_kappa_per_mm"] = seg.kappa_per_mm
-            row[f"s{k}_phi_deg"] = phi
-            row[f"s{k}_s_mm"] = seg.s_mm
-            row[f"s{k}_sin_phi"] = math.sin(math.radians(phi)) if seg.phi_defined else np.nan
-            row[f"s{k}_cos_phi"] = math.cos(math.radians(phi)) if seg.phi_defined else np.nan
-            row[f"s{k}_bend_deg"] = seg.bend_deg
-            row[f"s{k}_phi_defined"] = int(seg.phi_defined)
+            row.update(arc_columns(seg.segment, seg.kappa_per_mm, seg.phi_deg, seg.s_mm,
+                                   seg.bend_deg, seg.phi_defined))
         row["status"] = "failed" if not good else ("partial" if bad else "ok")
         if not steps:
             row["status"] = "not measured"
         row["steps"] = len(steps)
         row["failed_steps"] = len(bad)
         rows.append(row)
-    table = pd.DataFrame(rows)
-    rest = Configuration.rest(n).code
-    rest_row = table[table["config"] == rest]
-    for name in names:
-        for axis_name in "xyz":
-            col = f"{name}_{axis_name}_mm"
-            base = rest_row[col].iloc[0] if len(rest_row) else np.nan
-            table[f"{name}_d{axis_name}_mm"] = table[col] - base
+    table = add_rest_displacements(pd.DataFrame(rows), names, n)
     ee = rig.end_effector
     matrix = pd.DataFrame({
         "config": table["config"],
@@ -163,6 +149,28 @@ def build(contents: JournalContents, where: str = "journal") -> Dataset:
     })
     failed = pd.DataFrame(failed_rows, columns=["step", "config", "repeat", "reason"])
     return Dataset(rig, table, matrix, failed, ee)
+
+
+def arc_columns(k: int, kappa_per_mm: float, phi_deg: float, s_mm: float, bend_deg: float,
+                phi_defined: bool) -> dict[str, Any]:
+    """The dataset's columns for segment ``k``'s PCC arc; phi, sin and cos empty where undefined."""
+    phi = phi_deg if phi_defined else math.nan
+    return {f"s{k}_kappa_per_mm": kappa_per_mm, f"s{k}_phi_deg": phi, f"s{k}_s_mm": s_mm,
+            f"s{k}_sin_phi": math.sin(math.radians(phi)) if phi_defined else math.nan,
+            f"s{k}_cos_phi": math.cos(math.radians(phi)) if phi_defined else math.nan,
+            f"s{k}_bend_deg": bend_deg, f"s{k}_phi_defined": int(phi_defined)}
+
+
+def add_rest_displacements(table: pd.DataFrame, names: Sequence[str], n_segments: int) -> pd.DataFrame:
+    """Add ``M_dx_mm``, ``M_dy_mm``, ``M_dz_mm``: each marker's displacement from the rest
+    configuration (NaN when rest is not in the table)."""
+    rest_row = table[table["config"] == Configuration.rest(n_segments).code]
+    for name in names:
+        for axis_name in "xyz":
+            col = f"{name}_{axis_name}_mm"
+            base = rest_row[col].iloc[0] if len(rest_row) else np.nan
+            table[f"{name}_d{axis_name}_mm"] = table[col] - base
+    return table
 
 
 def build_from_folder(folder: Path) -> Dataset:

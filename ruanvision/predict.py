@@ -33,6 +33,7 @@ from scipy.optimize import least_squares
 
 from ._types import F64
 from .configs import Configuration, all_configurations, spring_names
+from .dataset import add_rest_displacements, arc_columns
 from .errors import DatasetError
 from .geometry.pcc import DEFAULT_MIN_BEND_DEG, PccRobot, arc_local, direction_deg, fit_arcs
 from .poses import Poses, axis_columns, json_safe, known, load_poses, meta_path, position_columns, tilts_deg
@@ -252,25 +253,11 @@ def workspace_table(rig: Rig, codes: Sequence[str], positions_mm: F64, axes: F64
         else:
             seg_arcs = [_Arc(math.nan, math.nan, math.nan, math.nan, False)] * n
         for k, arc in enumerate(seg_arcs, 1):
-            phi = arc.phi_deg if arc.phi_defined else math.nan
-            row[f"s{k}_kappa_per_mm"] = arc.kappa_per_mm
-            row[f"s{k}_phi_deg"] = phi
-            row[f"s{k}_s_mm"] = arc.s_mm
-            row[f"s{k}_sin_phi"] = math.sin(math.radians(phi)) if arc.phi_defined else math.nan
-            row[f"s{k}_cos_phi"] = math.cos(math.radians(phi)) if arc.phi_defined else math.nan
-            row[f"s{k}_bend_deg"] = arc.bend_deg
-            row[f"s{k}_phi_defined"] = int(arc.phi_defined)
+            row.update(arc_columns(k, arc.kappa_per_mm, arc.phi_deg, arc.s_mm, arc.bend_deg,
+                                   arc.phi_defined))
         row["status"] = status if np.isfinite(P[c]).all(axis=1).any() else "missing"
         rows.append(row)
-    table = pd.DataFrame(rows)
-    rest = Configuration.rest(n).code
-    rest_rows = table[table["config"] == rest]
-    for name in names:
-        for axis_name in "xyz":
-            col = f"{name}_{axis_name}_mm"
-            base = rest_rows[col].iloc[0] if len(rest_rows) else math.nan
-            table[f"{name}_d{axis_name}_mm"] = table[col] - base
-    return table
+    return add_rest_displacements(pd.DataFrame(rows), names, n)
 
 
 def prediction_table(rig: Rig, model: PccModel, codes: Sequence[str] | None = None) -> pd.DataFrame:

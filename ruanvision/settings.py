@@ -100,7 +100,7 @@ class CampaignSettings:
     order: str = setting("listed", "'listed' (as given) or 'shuffled' (seeded, to expose drift)")
     seed: int = setting(0, "seed of the shuffled order", minimum=0)
     sim_speed: float = setting(
-        50.0, "how much faster than real time the simulated rig runs (default of --speed)",
+        100.0, "how much faster than real time the simulated rig runs (default of --speed)",
         positive=True)
     jpeg_quality: int = setting(92, "JPEG quality of the frames kept", minimum=50, maximum=100)
 

@@ -53,7 +53,7 @@ class _Marker:
 
 
 @dataclass(frozen=True)
-class _Det:
+class FakeBand:
     marker: str
     corners_px: np.ndarray
 
@@ -93,14 +93,14 @@ class TruthTracker:
             for m in truth["markers"]:
                 u, v = cam.project(np.asarray(m["position_mm"]))[0]
                 if np.isfinite(u):
-                    boxes.append(_Det(m["name"], np.array([[u - 45, v - 9], [u + 45, v - 9],
+                    boxes.append(FakeBand(m["name"], np.array([[u - 45, v - 9], [u + 45, v - 9],
                                                            [u + 45, v + 9], [u - 45, v + 9]])))
             dets[spec.name] = tuple(boxes)
-        return _Result(markers, dets)
+        return FakeResult(markers, dets)
 
 
 @dataclass(frozen=True)
-class _Result:
+class FakeResult:
     markers: list
     detections: dict
 

@@ -19,7 +19,6 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -38,7 +37,7 @@ from ruanvision.review.recording import has_footer, open_recording
 from ruanvision.review.summary import summarize
 from ruanvision.sim.clock import SimClock
 from ruanvision.sim.robot import SimRobot
-from tests.campaign_fakes import FakeDriver, RecordingSource, TruthTracker
+from tests.campaign_fakes import FakeBand, FakeDriver, FakeResult, RecordingSource, TruthTracker
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = ("0/0", "A/0", "0/BC")
@@ -272,21 +271,6 @@ def test_conflicting_flags_are_usage_errors(campaign, capsys):
 
 # -- re-processing ----------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class _Band:
-    marker: str
-    corners_px: np.ndarray
-
-
-@dataclass(frozen=True)
-class _Result:
-    markers: list
-    detections: dict
-
-    def to_dict(self):
-        return {"markers": self.markers}
-
-
 def _key(images) -> str:
     h = hashlib.sha256()
     for name in sorted(images):
@@ -321,9 +305,9 @@ class ReplayTracker:
             if m.get("found"):
                 m["position_mm"] = (np.asarray(m["position_mm"]) + self.shift).tolist()
             markers.append(m)
-        dets = {cam: tuple(_Band(b["marker"], np.asarray(b["corners_px"])) for b in bands)
+        dets = {cam: tuple(FakeBand(b["marker"], np.asarray(b["corners_px"])) for b in bands)
                 for cam, bands in frame["bands"].items()}
-        return _Result(markers, dets)
+        return FakeResult(markers, dets)
 
 
 def test_reprocessing_a_lone_recording_reproduces_the_measurements(campaign, journal, tmp_path, capsys):

@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replay a video or image folder as camera NAME; give one per camera")
     h.add_argument("--speed", type=float,
                    help="simulated rig only: how much faster than real time it runs "
-                        "(default: the rig's [campaign] sim_speed, 50)")
+                        "(default: the rig's [campaign] sim_speed, 100)")
     r = p.add_argument_group("running")
     r.add_argument("--dry-run", action="store_true", help="print the plan and its duration, run nothing")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")

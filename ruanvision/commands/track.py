@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from ..hardware.cameras import parse_assignments
 from ..rig import Rig, resolve_rig
 from ..tracking import FrameResult, Tracker
 from . import add_rig_argument
@@ -49,17 +50,8 @@ def run_track(args: argparse.Namespace) -> int:
 
 def load_images(rig: Rig, items: Sequence[str]) -> dict[str, np.ndarray]:
     """``["front=a.png", ...]`` -> one BGR image per camera of the rig; InputError otherwise."""
-    paths: dict[str, str] = {}
-    for item in items:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            raise InputError(f"--image {item!r}: expected CAMERA=PATH")
-        if name in paths:
-            raise InputError(f"--image: camera {name!r} is given twice")
-        if name not in rig.camera_names:
-            raise InputError(f"--image {item!r}: no camera named {name!r} in rig {rig.name} "
-                             f"(cameras: {', '.join(rig.camera_names)})")
-        paths[name] = path
+    paths = parse_assignments(items, "--image", value="PATH", names=rig.camera_names,
+                              rig_name=rig.name)
     missing = [n for n in rig.camera_names if n not in paths]
     if missing:
         raise InputError(f"no image for camera {missing[0]!r}: give --image {missing[0]}=PATH "

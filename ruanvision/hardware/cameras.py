@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from ..errors import CameraError
+from ..errors import CameraError, InputError
 from ..rig import Rig
 from ..sim.clock import Clock, WallClock
 
@@ -176,16 +176,24 @@ class FileCameras:
         self._videos.clear()
 
 
-def parse_assignments(items: Sequence[str], what: str) -> dict[str, str]:
-    """``["front=0", "side=/dev/video2"]`` -> ``{"front": "0", ...}``; one-line errors."""
+def parse_assignments(items: Sequence[str], what: str, *, value: str = "VALUE",
+                      names: Sequence[str] | None = None, rig_name: str = "") -> dict[str, str]:
+    """``["front=0", "side=/dev/video2"]`` -> ``{"front": "0", ...}``; one-line errors.
+
+    ``what`` is the flag (``--image``), ``value`` what follows ``=`` in messages;
+    with ``names`` a camera the rig does not have is refused.
+    """
     out: dict[str, str] = {}
     for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name or not value:
-            raise CameraError(f"{what} {item!r}: expected NAME=VALUE")
+        name, sep, val = item.partition("=")
+        if not sep or not name or not val:
+            raise InputError(f"{what} {item!r}: expected CAMERA={value}")
         if name in out:
-            raise CameraError(f"{what}: camera {name!r} is given twice")
-        out[name] = value
+            raise InputError(f"{what}: camera {name!r} is given twice")
+        if names is not None and name not in names:
+            raise InputError(f"{what} {item!r}: no camera named {name!r} in rig {rig_name} "
+                             f"(cameras: {', '.join(names)})")
+        out[name] = val
     return out
 
 
