@@ -13,6 +13,7 @@ import importlib
 import sys
 import textwrap
 from collections.abc import Sequence
+from typing import NoReturn
 
 from . import __version__
 from .errors import RuanvisionError
@@ -64,6 +65,10 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args: object, **kwargs: object) -> None:
         kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+
+    def error(self, message: str) -> NoReturn:
+        """A usage mistake: one line on stderr (not the whole usage), exit 2."""
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
