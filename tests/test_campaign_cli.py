@@ -1,0 +1,96 @@
+"""`ruanvision campaign` end to end on the simulated rig: real driver on a pty, real tracker."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ruanvision.campaign.journal import read_journal
+from ruanvision.cli import main
+
+
+def test_a_small_campaign_then_its_dataset(tmp_path, capsys):
+    out = tmp_path / "c"
+    code = main(["campaign", "--configs", "0/0,A/0,0/BC", "--frames", "2", "--out", str(out),
+                 "--no-progress", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    summary = json.loads(captured.out)
+    assert summary["steps"] == 3 and summary["failed"] == []
+    contents = read_journal(out / "journal.jsonl")
+    kinds = [e["kind"] for e in contents.events]
+    assert kinds[0] == "start" and "rest_check" in kinds and kinds[-1] == "end"
+    a0 = next(s for s in contents.steps if s["config"] == "A/0")
+    truth = {m["name"]: m["position_mm"] for m in a0["truth"]["markers"]}
+    for name, s in a0["summary"].items():
+        err = sum((x - y) ** 2 for x, y in zip(s["position_mm"], truth[name], strict=True)) ** 0.5
+        assert err < 0.3, (name, err)  # the real tracker on rendered frames
+    assert (out / "dataset.csv").exists() and (out / "matrix.csv").exists()
+    # a finished campaign resumes to nothing more
+    assert main(["campaign", "--resume", str(out), "--no-progress"]) == 0
+    assert len(read_journal(out / "journal.jsonl").steps) == 3
+    assert "3 of 3 steps measured (0 in this run" in capsys.readouterr().out
+
+
+def test_dry_run_prints_the_plan_and_measures_nothing(tmp_path, capsys):
+    assert main(["campaign", "--dry-run", "--repeats", "2", "--order", "shuffled", "--seed", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "98 step(s)" in out and "100x real time" in out
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_folder_that_holds_a_campaign_is_not_overwritten(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert main(["campaign", "--configs", "0/0", "--frames", "1", "--out", str(out), "--no-progress",
+                 "--no-rest-check"]) == 0
+    capsys.readouterr()
+    assert main(["campaign", "--configs", "0/0", "--out", str(out), "--no-progress"]) == 2
+    assert "use --resume" in capsys.readouterr().err
+
+
+def test_sigterm_stops_with_springs_off_and_the_campaign_resumes(tmp_path):
+    out = tmp_path / "c"
+    env = {**os.environ, "CI": "1"}
+    cmd = [sys.executable, "-m", "ruanvision", "campaign", "--configs", "A/0,B/0,C/0,0/A,0/B",
+           "--frames", "1", "--no-progress", "--speed", "20"]
+    proc = subprocess.Popen([*cmd, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and b'"type":"step"' not in (
+            (out / "journal.jsonl").read_bytes() if (out / "journal.jsonl").exists() else b""):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "springs are off" in err and "--resume" in err
+    contents = read_journal(out / "journal.jsonl")
+    assert 1 <= len(contents.steps) < 5
+    assert contents.events[-1]["kind"] == "interrupted"
+    done = subprocess.run([*cmd[:3], "campaign", "--resume", str(out), "--no-progress", "--json"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    final = read_journal(out / "journal.jsonl")
+    assert sorted(s["config"] for s in final.steps) == sorted(["A/0", "B/0", "C/0", "0/A", "0/B"])
+
+
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["--resume", "{tmp}", "--frames", "2"], "--frames cannot change it"),
+    (["--speed", "0"], "--speed must be positive"),
+    (["--camera-device", "front=0", "--replay", "side=x"], "give one of them"),
+    (["--port", "/dev/ttyNOPE", "--dry-run", "--configs", "A/0"], None),
+])
+def test_flag_mistakes(tmp_path, capsys, argv, fragment):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if fragment is None:  # a dry run never opens the port
+        assert main(["campaign", *argv]) == 0
+        return
+    with pytest.raises(SystemExit) as exc:
+        main(["campaign", *argv])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and fragment in err and err.count("\n") == 1
