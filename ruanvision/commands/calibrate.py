@@ -19,7 +19,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .. import cli
 from ..calibrate.boards import Board, Detection
 from ..calibrate.capture import (
     CapturePolicy,
@@ -68,21 +67,16 @@ _POSE_HELP = ("the fixture board's pose in the world frame: X,Y,Z,RX,RY,RZ (orig
               "upright, centred 85 mm below the base, facing -x+y")
 
 
-HelpFormatter = cli.HelpFormatter
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate", help="calibrate the cameras: intrinsics, extrinsics in the robot's frame, check",
         description="Calibrate the cameras into the robot's frame. Board specs: chessboard:COLSxROWS:"
                     "SQUARE_MM (inner corners, e.g. chessboard:9x6:10) or charuco:SQUARESXxSQUARESY:"
-                    "SQUARE_MM:MARKER_MM[:DICT][:legacy] (e.g. charuco:7x5:20:15:DICT_5X5_250).",
-        formatter_class=HelpFormatter)
+                    "SQUARE_MM:MARKER_MM[:DICT][:legacy] (e.g. charuco:7x5:20:15:DICT_5X5_250).")
     cs = p.add_subparsers(title="actions", metavar="ACTION", required=True)
 
     i = cs.add_parser(
-        "intrinsics", formatter_class=HelpFormatter,
-        help="K and dist of one camera from views of a board",
+        "intrinsics", help="K and dist of one camera from views of a board",
         description="Fit one camera's K and dist (OpenCV calibrateCamera) to views of a board from "
                     "image files, a video, or a live camera, and write them into the rig's "
                     "[cameras.NAME] table. Views without a usable board, and views that reproject "
@@ -119,8 +113,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.set_defaults(func=run_intrinsics)
 
     e = cs.add_parser(
-        "extrinsics", formatter_class=HelpFormatter,
-        help="every camera's pose in the robot's frame from a board at a known pose",
+        "extrinsics", help="every camera's pose in the robot's frame from a board at a known pose",
         description="A board held by a fixture at a known pose relative to the robot's base "
                     "(--board-pose), seen by each camera (--image NAME=PATH), gives every camera's "
                     "rvec and tvec_mm in the world frame. Moving views (--moving NAME=DIR, images "
@@ -139,8 +132,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=run_extrinsics)
 
     c = cs.add_parser(
-        "check", formatter_class=HelpFormatter,
-        help="how good the calibration is: pixels, board geometry in mm, rest pose",
+        "check", help="how good the calibration is: pixels, board geometry in mm, rest pose",
         description="Triangulate board corners seen by two or more cameras and compare them with "
                     "the board's geometry (distances between corners, as motion-capture systems "
                     "report their wand error), report their reprojection in pixels, and compare "
@@ -172,8 +164,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_check)
 
     m = cs.add_parser(
-        "simulate", formatter_class=HelpFormatter,
-        help="render a whole calibration session of the simulated rig, to try the commands on",
+        "simulate", help="render a whole calibration session of the simulated rig, to try the commands on",
         description="Render what the rig's cameras would see in a calibration session (intrinsic "
                     "views per camera, the fixture view, moving views, check views), the fixture's "
                     "board pose, the robot's rest pose in `ruanvision track --json` form, and "

@@ -11,7 +11,7 @@ from .. import predict as pr
 from ..configs import all_configurations
 from ..poses import campaign_rig, json_safe, load_poses, short_list
 from ..rig import Rig, resolve_rig
-from . import EpilogHelpFormatter, add_rig_argument
+from . import add_rig_argument
 
 IMPORT_FORM = """\
 import form (--import): a CSV with a header line, lines starting with # are comments:
@@ -36,7 +36,6 @@ import form (--import): a CSV with a header line, lines starting with # are comm
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict", help="predict the workspace (PCC model, fitted PCC, or an imported FEA export)",
-        formatter_class=EpilogHelpFormatter,
         description="Write a predicted workspace in the dataset's column layout (config, spring "
                     "columns, per marker position, axis, tilt and direction, per segment the arc "
                     "parameters, displacements from rest), with its provenance in "

@@ -9,13 +9,12 @@ from pathlib import Path
 
 from ..poses import campaign_rig, load_poses
 from ..rig import Rig, resolve_rig
-from . import EpilogHelpFormatter, add_rig_argument
+from . import add_rig_argument
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "report", help="compare a measured workspace with a predicted one",
-        formatter_class=EpilogHelpFormatter,
         description="Compare a measured workspace with a predicted one, configuration by "
                     "configuration: the paper's range tables (per marker and axis: min, max and "
                     "travel, measured, predicted and their difference), position and tilt errors "
