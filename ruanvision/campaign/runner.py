@@ -125,7 +125,7 @@ class Runner:
                 result.measured.append(step.index)
                 if record["status"] != "ok":
                     result.failed.append(step.index)
-                self._report(step, "cool", cool_until)
+                self._report(step, "cool")
                 self._sleep_until(cool_until)
                 self._step_wall_s.append(time.monotonic() - t0)
         finally:
@@ -144,14 +144,11 @@ class Runner:
 
     def eta_s(self, step: Step) -> float:
         """Wall seconds left: the plan's robot time at the clock's speed, or the pace so far."""
-        left = self.plan.duration_s(start=step.index) / getattr(self.clock, "speed", 1.0)
-        todo = len(self.plan.steps) - step.index
         if self._step_wall_s:
-            pace = float(np.median(self._step_wall_s)) * todo
-            return max(pace, 0.0)
-        return left
+            return float(np.median(self._step_wall_s)) * (len(self.plan.steps) - step.index)
+        return self.plan.duration_s(start=step.index) / getattr(self.clock, "speed", 1.0)
 
-    def _report(self, step: Step, phase: str, _until: float | None = None) -> None:
+    def _report(self, step: Step, phase: str) -> None:
         self.progress(step, phase, self.eta_s(step))
 
     # -- the calibration check ---------------------------------------------

@@ -18,7 +18,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from ..configs import Configuration
+from ..configs import Configuration, parse_configurations
 from ..errors import CampaignError
 from ..hardware.cameras import CameraSource
 from ..rig import Rig, parse_rig
@@ -26,7 +26,8 @@ from ..settings import CampaignSettings
 from ..sim.clock import Clock
 from ..tables import TableReader, load_section, section_to_dict
 from ..viz import RecordingWriter
-from .journal import JOURNAL_NAME, Journal, JournalContents
+from .journal import JOURNAL_NAME, Journal, JournalContents, read_journal
+from .measure import fit_step
 from .plan import Plan, Step
 from .runner import (
     MEASUREMENTS_NAME,
@@ -106,8 +107,6 @@ def check_new_folder(folder: Path) -> None:
 
 def load(folder: Path) -> tuple[Campaign, JournalContents]:
     """A campaign from its folder: rig and plan come from the journal's own copy."""
-    from .journal import read_journal
-
     contents = read_journal(folder / JOURNAL_NAME)
     rig, plan = from_header(contents.header, str(folder / JOURNAL_NAME))
     return Campaign(folder, rig, plan, contents.header, contents.done), contents
@@ -134,8 +133,6 @@ def rebuild_outputs(campaign: Campaign, contents: JournalContents) -> RecordingW
                              campaign.header["name"], header=campaign.header)
     (folder / MEASUREMENTS_NAME).unlink(missing_ok=True)
     cams = campaign.rig.camera_names
-    from ..campaign.measure import fit_step
-
     for record in contents.steps:
         jpegs = load_jpegs(folder, record, cams)
         _, backbone = fit_step(campaign.rig, record.get("summary", {}))
@@ -205,6 +202,4 @@ def replace_settings(settings: CampaignSettings, **changes: Any) -> CampaignSett
 
 
 def parse_configs(text: str | None, n_segments: int) -> list[Configuration] | None:
-    from ..configs import parse_configurations
-
     return list(parse_configurations(text, n_segments)) if text else None
