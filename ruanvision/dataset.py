@@ -3,8 +3,12 @@
 Built from a campaign's journal only (the record of truth), so a resumed
 campaign gives the same dataset as an uninterrupted one with the same steps.
 
-``dataset.csv``: one row per configuration (plan order): the code, one 0/1
-column per spring, then per marker ``M_x_mm, M_y_mm, M_z_mm`` (median over every
+``dataset.csv``: one row per measured point (plan order): ``config`` (the
+configuration's code), ``point`` (the code and the springs heated below full
+power, ``0/AB@2A=50+2B=25``: a duty sweep measures a configuration at several
+points; otherwise the same as ``config``), one 0/1 column per spring,
+``duty_S`` per spring S (its heating power 0-1, 0 when off), then per marker
+``M_x_mm, M_y_mm, M_z_mm`` (median over every
 good frame of every repeat), ``M_axis_x/y/z``, ``M_tilt_deg``, ``M_direction_deg``,
 ``M_x_std_mm``... (standard deviation over frames and repeats), ``M_spread_mm``
 (RMS distance of the frames from the median), ``M_repeat_std_mm`` (RMS of the
@@ -21,10 +25,14 @@ marker: ``ee_x_mm, ee_y_mm, ee_z_mm, ee_tilt_deg, ee_direction_deg``) and the
 springs to actuate (``springs`` as ``1A 2B``, and the 0/1 columns).
 
 ``failed.csv``: every failed step with its reason.
+
+``hysteresis.csv`` and ``hysteresis_loops.csv`` (a hysteresis sweep: points
+measured from two sides; :mod:`ruanvision.hysteresis`), when there are any.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,6 +43,7 @@ import numpy as np
 import pandas as pd
 
 from .campaign.journal import JOURNAL_NAME, JournalContents, read_journal
+from .campaign.plan import parse_point
 from .configs import Configuration, spring_names
 from .errors import DatasetError
 from .geometry.pcc import PccRobot, SegmentArc, direction_deg, fit_arcs, tilt_deg
@@ -67,6 +76,11 @@ def displacement_columns(marker: str) -> list[str]:
     return [f"{marker}_d{a}_mm" for a in AXES]
 
 
+def duty_columns(springs: Sequence[str]) -> list[str]:
+    """``duty_1A``...: each spring's heating power (0-1; 0 when off) at a point."""
+    return [f"duty_{sp}" for sp in springs]
+
+
 @dataclass(frozen=True)
 class Dataset:
     rig: Rig
@@ -74,6 +88,8 @@ class Dataset:
     matrix: pd.DataFrame  # matrix.csv
     failed: pd.DataFrame  # failed.csv
     end_effector: str  # the marker taken as the end effector
+    hysteresis: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)  # hysteresis.csv
+    loops: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)  # hysteresis_loops.csv
 
 
 def _good_frames(step: dict[str, Any], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -90,31 +106,36 @@ def _good_frames(step: dict[str, Any], names: Sequence[str]) -> tuple[np.ndarray
 def build(contents: JournalContents, where: str = "journal") -> Dataset:
     """The dataset of a campaign journal."""
     h = contents.header
+    from . import hysteresis
+
     try:
         rig = parse_rig(h["rig_text"], f"{where} (its copy of {h['rig_file']})")
-        plan_codes = [d["config"] for d in h["plan"]]
+        plan_codes = [d.get("point", d["config"]) for d in h["plan"]]
     except KeyError as exc:
         raise DatasetError(f"{where}: the campaign record lacks {exc}") from None
     n = rig.robot.n_segments
     names = list(rig.marker_names)
     springs = spring_names(n)
-    order = list(dict.fromkeys(plan_codes))  # configurations in plan order, once each
-    by_config: dict[str, list[dict[str, Any]]] = {c: [] for c in order}
+    order = list(dict.fromkeys(plan_codes))  # points in plan order, once each
+    by_point: dict[str, list[dict[str, Any]]] = {c: [] for c in order}
     for step in sorted(contents.steps, key=lambda s: int(s["index"])):
-        by_config.setdefault(step["config"], []).append(step)
+        by_point.setdefault(hysteresis.step_point(step, n), []).append(step)
     pcc = PccRobot.from_rig(rig)
     rows = []
     failed_rows = []
-    for code in order:
-        config = Configuration.parse(code, n)
-        steps = by_config[code]
+    for point in by_point:
+        config, duty = parse_point(point, n)
+        code = config.code
+        steps = by_point[point]
         good = [s for s in steps if s["status"] == "ok"]
         bad = [s for s in steps if s["status"] != "ok"]
         for s in bad:
             failed_rows.append({"step": s["index"], "config": code, "repeat": s["repeat"],
                                 "reason": s.get("reason", "")})
-        row: dict[str, Any] = {"config": code}
+        row: dict[str, Any] = {"config": code, "point": point}
         row.update({sp: v for sp, v in zip(springs, config.spring_vector(), strict=True)})
+        row.update({col: duty.get(sp, 0.0) for sp, col in zip(springs, duty_columns(springs),
+                                                               strict=True)})
         frames = [_good_frames(s, names) for s in good]
         P = np.concatenate([f[0] for f in frames]) if frames else np.full((0, len(names), 3), np.nan)
         A = np.concatenate([f[1] for f in frames]) if frames else np.full((0, len(names), 3), np.nan)
@@ -157,15 +178,18 @@ def build(contents: JournalContents, where: str = "journal") -> Dataset:
     ee = rig.end_effector
     matrix = pd.DataFrame({
         "config": table["config"],
+        "point": table["point"],
         "springs": [" ".join(Configuration.parse(c, n).springs) or "-" for c in table["config"]],
         **{f"ee_{a}_mm": table[col] for a, col in zip(AXES, position_columns(ee), strict=True)},
         "ee_tilt_deg": table[f"{ee}_tilt_deg"],
         "ee_direction_deg": table[f"{ee}_direction_deg"],
         **{sp: table[sp] for sp in springs},
+        **{col: table[col] for col in duty_columns(springs)},
         "status": table["status"],
     })
     failed = pd.DataFrame(failed_rows, columns=["step", "config", "repeat", "reason"])
-    return Dataset(rig, table, matrix, failed, ee)
+    return Dataset(rig, table, matrix, failed, ee, hysteresis.hysteresis_table(contents, names, n),
+                   hysteresis.loops_table(contents, names, n))
 
 
 def arc_columns(arc: SegmentArc) -> dict[str, Any]:
@@ -181,7 +205,7 @@ def arc_columns(arc: SegmentArc) -> dict[str, Any]:
 def add_rest_displacements(table: pd.DataFrame, names: Sequence[str], n_segments: int) -> pd.DataFrame:
     """Add ``M_dx_mm``, ``M_dy_mm``, ``M_dz_mm``: each marker's displacement from the rest
     configuration (NaN when rest is not in the table)."""
-    rest_row = table[table["config"] == Configuration.rest(n_segments).code]
+    rest_row = table[table["config"] == Configuration.rest(n_segments).code][:1]
     for name in names:
         for col, d_col in zip(position_columns(name), displacement_columns(name), strict=True):
             base = rest_row[col].iloc[0] if len(rest_row) else np.nan
@@ -209,6 +233,10 @@ def write(ds: Dataset, folder: Path, formats: Sequence[str] = ("csv",)) -> list[
         raise DatasetError(f"unknown dataset format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
     out: list[Path] = []
     tables = {"dataset": ds.table, "matrix": ds.matrix, "failed": ds.failed}
+    if not ds.hysteresis.empty:
+        tables["hysteresis"] = ds.hysteresis
+    if not ds.loops.empty:
+        tables["hysteresis_loops"] = ds.loops
     for fmt in formats:
         if fmt == "csv":
             for stem, t in tables.items():

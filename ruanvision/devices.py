@@ -47,6 +47,14 @@ def expected_limits(port: str) -> tuple[float, float] | None:
     return lim.max_on_ms / 1000.0, lim.cool_ms / 1000.0
 
 
+def expected_pwm_and_on_time(port: str) -> tuple[int, float]:
+    """(PWM-capable springs as a bitmask, on-time limit s) to plan a duty sweep with before
+    the board's handshake: the simulated board's, or the shipped firmware's pin table and
+    limit for a real port (the run checks the plan again against what the board reports)."""
+    lim = DeviceLimits()
+    return lim.pwm_mask, lim.max_on_ms / 1000.0
+
+
 def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str, int | str] | None = None,
                            replays: Mapping[str, str | Path] | None = None,
                            speed: float | None = None) -> Hardware:

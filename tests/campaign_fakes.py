@@ -27,6 +27,18 @@ class FakeDriver:
     on_since: float | None = None
     longest_on_s: float = 0.0
     unplug_at: int | None = None  # the n-th set_springs finds the cable pulled
+    duty: dict = field(default_factory=dict)  # spring name -> 0-1, as DUTY set it
+    mask: int = 0
+
+    def _duties(self):
+        from ruanvision.configs import spring_names
+
+        return [self.duty.get(sp, 1.0) for sp in spring_names(self.n_segments)]
+
+    def set_duty(self, duty) -> None:
+        self.calls.append(("duty", tuple(sorted(duty.items()))))
+        self.duty.update(duty)
+        self.robot.set_springs(self.mask, self.clock.now(), self._duties())
 
     def set_springs(self, config: Configuration) -> None:
         check_mask(config.mask, config.n_segments)
@@ -34,11 +46,14 @@ class FakeDriver:
             self.robot.set_springs(0, self.clock.now())  # the board's watchdog
             raise DriverDisconnected("/dev/ttyACM0: the port went away (cable pulled?)")
         self.calls.append(("set", config.mask))
-        self.robot.set_springs(config.mask, self.clock.now())
-        self.on_since = self.clock.now() if config.mask else None
+        self.robot.set_springs(config.mask, self.clock.now(), self._duties())
+        if config.mask & ~self.mask or not config.mask:
+            self.on_since = self.clock.now() if config.mask else None
+        self.mask = config.mask
 
     def all_off(self) -> None:
         self.calls.append(("off", 0))
+        self.mask = 0
         self.robot.set_springs(0, self.clock.now())
         if self.on_since is not None:
             self.longest_on_s = max(self.longest_on_s, self.clock.now() - self.on_since)

@@ -11,6 +11,7 @@ plan of the same actions, not a new runner.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -25,11 +26,25 @@ from ..settings import CampaignSettings
 class Heat:
     """Switch the step's springs (and only those) on, and keep them on at least ``min_s``.
 
-    A configuration that heats nothing (rest) switches everything off and waits
+    ``duty`` lists the springs heated below full power, as (spring, duty 0-1) pairs
+    sorted by spring; every other spring of the step heats at full power. The
+    runner sets each spring's duty (``DUTY``) before switching (``SET``). A
+    configuration that heats nothing (rest) switches everything off and waits
     for nothing.
     """
 
     min_s: float
+    duty: tuple[tuple[str, float], ...] = ()
+
+    @classmethod
+    def at(cls, min_s: float, duty: Mapping[str, float] | None = None) -> Heat:
+        """``duty`` as a mapping spring -> 0-1; full power (1) is left out, so equal heats compare equal."""
+        pairs = tuple(sorted((sp, round(float(d), 6)) for sp, d in (duty or {}).items()
+                             if float(d) < 1.0))
+        for sp, d in pairs:
+            if not 0.0 <= d <= 1.0:
+                raise CampaignError(f"the duty of spring {sp} must be 0-1, got {d!r}")
+        return cls(min_s, pairs)
 
 
 @dataclass(frozen=True)
@@ -81,8 +96,13 @@ _ACTIONS: dict[str, type[Any]] = {"heat": Heat, "settle": Settle, "capture": Cap
 
 
 def action_to_dict(action: Action) -> dict[str, Any]:
-    """``{"action": "heat", "min_s": 3.0}``: how a journal keeps an action of a plan that is
-    not the standard measurement."""
+    """``{"action": "heat", "min_s": 3.0, "duty": {"1A": 0.5}}``: how a journal keeps an action
+    of a plan that is not the standard measurement (a heat at full power has no ``duty``)."""
+    if isinstance(action, Heat):
+        out: dict[str, Any] = {"action": "heat", "min_s": action.min_s}
+        if action.duty:
+            out["duty"] = dict(action.duty)
+        return out
     return {"action": type(action).__name__.lower(), **dataclasses.asdict(action)}
 
 
@@ -90,8 +110,36 @@ def action_from_dict(d: Mapping[str, Any]) -> Action:
     kind = _ACTIONS.get(str(d.get("action")))
     if kind is None:
         raise CampaignError(f"unknown plan action {d.get('action')!r} (known: {', '.join(_ACTIONS)})")
+    if kind is Heat:
+        return Heat.at(float(d["min_s"]), d.get("duty"))
     action: Action = kind(**{k: v for k, v in d.items() if k != "action"})
     return action
+
+
+def point_code(config: Configuration, duty: Mapping[str, float] | None = None) -> str:
+    """A measured point: the configuration's code, and the springs heated below full power
+    as ``@SPRING=PERCENT`` joined by ``+`` (``0/AB@2A=50+2B=25``; full power: just the code)."""
+    low = [(sp, float(d)) for sp, d in sorted((duty or {}).items())
+           if sp in config.springs and float(d) < 1.0]
+    if not low:
+        return config.code
+    return config.code + "@" + "+".join(f"{sp}={100 * d:g}" for sp, d in low)
+
+
+def parse_point(code: str, n_segments: int) -> tuple[Configuration, dict[str, float]]:
+    """Inverse of :func:`point_code`: the configuration and the duty (0-1) of every spring it heats."""
+    text, _, duties = code.partition("@")
+    config = Configuration.parse(text, n_segments)
+    duty = {sp: 1.0 for sp in config.springs}
+    for part in filter(None, duties.split("+")):
+        sp, eq, pct = part.partition("=")
+        if not eq or sp not in duty:
+            raise CampaignError(f"point {code!r}: {part!r} is not SPRING=PERCENT of a spring it heats")
+        try:
+            duty[sp] = float(pct) / 100.0
+        except ValueError:
+            raise CampaignError(f"point {code!r}: {pct!r} is not a percentage") from None
+    return config, duty
 
 
 def _first(actions: Sequence[Action], kind: type[Any]) -> Any:
@@ -115,6 +163,24 @@ class Step:
     @property
     def heats(self) -> bool:
         return not self.config.is_rest
+
+    @property
+    def duty(self) -> dict[str, float]:
+        """Duty (0-1) of every spring the step heats (1 = full power)."""
+        heat = _first(self.actions, Heat)
+        low = dict(heat.duty) if heat is not None else {}
+        return {sp: low.get(sp, 1.0) for sp in self.config.springs}
+
+    @property
+    def point(self) -> str:
+        """The measured point: configuration and duties (:func:`point_code`)."""
+        return point_code(self.config, self.duty)
+
+    @property
+    def holds(self) -> bool:
+        """The step ends with its springs still on (no release): the next step takes them over,
+        so that it is measured coming from this one (a hysteresis path)."""
+        return self.heats and not any(isinstance(a, Release) for a in self.actions)
 
     @property
     def heat_min_s(self) -> float:
@@ -141,9 +207,14 @@ class Step:
         return dataclasses.replace(self, actions=(*kept, Cool(cool_s)))
 
     def to_dict(self) -> dict[str, object]:
-        return {"index": self.index, "config": self.config.code, "repeat": self.repeat,
-                "heat_min_s": self.heat_min_s, "settle_max_s": self.settle_max_s,
-                "cool_s": self.cool_s}
+        out: dict[str, object] = {"index": self.index, "config": self.config.code, "repeat": self.repeat,
+                                  "heat_min_s": self.heat_min_s, "settle_max_s": self.settle_max_s,
+                                  "cool_s": self.cool_s}
+        if self.point != self.config.code:
+            out["point"] = self.point
+        if self.holds:
+            out["holds"] = True
+        return out
 
     def is_standard(self, settings: CampaignSettings) -> bool:
         """Whether this is the standard measurement (:func:`measurement_actions`) of ``settings``."""
@@ -167,6 +238,7 @@ class Step:
 class Plan:
     steps: tuple[Step, ...]
     settings: CampaignSettings
+    notes: tuple[str, ...] = ()  # what the dry run says about how the plan was made
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -186,10 +258,26 @@ class Plan:
         """Total robot time from step ``start`` on (retries not counted)."""
         return sum(self.step_duration_s(st, worst=worst) for st in self.steps[start:])
 
+    def _on_worst_s(self, step: Step) -> float:
+        return step.settle_max_s + (step.capture.frames - 1) * step.capture.interval_s if step.heats else 0.0
+
+    def on_times_s(self) -> list[dict[str, float]]:
+        """Per step, how long each of its springs has been on (worst case) when the step ends:
+        a spring held on from the step before carries its time over."""
+        out: list[dict[str, float]] = []
+        prev: dict[str, float] = {}
+        held = False
+        for st in self.steps:
+            worst = self._on_worst_s(st)
+            now = {sp: (prev.get(sp, 0.0) if held else 0.0) + worst for sp in st.config.springs}
+            out.append(now)
+            prev, held = now, st.holds
+        return out
+
     def max_on_time_s(self) -> float:
-        """Longest a spring can stay on in this plan (heating, worst case, plus capture)."""
-        return max((st.settle_max_s + (st.capture.frames - 1) * st.capture.interval_s
-                    for st in self.steps if st.heats), default=0.0)
+        """Longest a spring can stay on in this plan (heating, worst case, plus capture; summed
+        over the steps it is held on through)."""
+        return max((t for step in self.on_times_s() for t in step.values()), default=0.0)
 
     def check_limits(self, max_on_s: float | None, min_cool_s: float | None) -> None:
         """Refuse a plan that would make the driver cut a spring or refuse to heat it."""
@@ -202,8 +290,13 @@ class Plan:
             # driver's cool-down since its release has passed.
             released: dict[str, tuple[float, int]] = {}
             t = 0.0
+            on: set[str] = set()
             for st in self.steps:
+                for spring in on - set(st.config.springs):  # switched off as this step starts
+                    released[spring] = (t, st.index - 1)
                 for spring in st.config.springs:
+                    if spring in on:
+                        continue  # held on from the step before: no new heating
                     if spring in released and t - released[spring][0] < min_cool_s:
                         raise CampaignError(
                             f"step {st.index} ({st.config.code}) reheats spring {spring} "
@@ -211,9 +304,23 @@ class Plan:
                             f"released it, but the driver holds a {min_cool_s:.1f} s cool-down: "
                             "raise campaign.cool_s or return to rest between configurations")
                 t += self.step_duration_s(st) - st.cool_s
-                for spring in st.config.springs:
-                    released[spring] = (t, st.index)
+                if st.holds:
+                    on = set(st.config.springs)
+                else:
+                    for spring in st.config.springs:
+                        released[spring] = (t, st.index)
+                    on = set()
                 t += st.cool_s
+
+    def check_pwm(self, pwm_mask: int) -> None:
+        """Refuse a plan that heats a spring below full power on a pin without PWM."""
+        names = [f"{k + 1}{'ABC'[j]}" for k in range(len(self.steps[0].config.states) if self.steps else 0)
+                 for j in range(3)]
+        for st in self.steps:
+            for sp, d in st.duty.items():
+                if 0.0 < d < 1.0 and not pwm_mask >> names.index(sp) & 1:
+                    raise CampaignError(f"step {st.index} ({st.point}) heats spring {sp} at "
+                                        f"{100 * d:g} % but its pin on the driver has no PWM")
 
     def to_dict(self) -> list[dict[str, object]]:
         """The plan as the journal keeps it; a step that is not the standard measurement lists
@@ -224,15 +331,20 @@ class Plan:
 
     def describe(self, *, start: int = 0) -> str:
         """The dry run: every step and the plan's duration."""
-        lines = [f"{'step':>5}  {'config':10s} {'repeat':>6}  {'heat s':>6} {'cool s':>6}"]
+        width = max([10, *(len(st.point) for st in self.steps[start:])])
+        lines = [f"{'step':>5}  {'point':{width}s} {'repeat':>6}  {'heat s':>6} {'cool s':>6}"]
         for st in self.steps[start:]:
             heat = f"{st.heat_min_s:g}+" if st.heats else "-"
-            lines.append(f"{st.index:5d}  {st.config.code:10s} {st.repeat:6d}  {heat:>6} "
-                         f"{st.cool_s:6g}")
+            cool = "held" if st.holds else f"{st.cool_s:g}"
+            lines.append(f"{st.index:5d}  {st.point:{width}s} {st.repeat:6d}  {heat:>6} {cool:>6}")
         nominal, worst = self.duration_s(start=start), self.duration_s(worst=True, start=start)
         lines.append(f"{len(self.steps) - start} step(s); robot time {format_duration(nominal)} "
                      f"(at most {format_duration(worst)} without retries); springs on at most "
                      f"{self.max_on_time_s():.1f} s at a time")
+        if any(st.holds for st in self.steps[start:]):
+            lines.append("'held': the springs stay on into the next step, which is measured coming "
+                         "from this one (no cooling between)")
+        lines += [f"note: {n}" for n in self.notes]
         return "\n".join(lines)
 
 
@@ -309,3 +421,167 @@ def _hold_cooldowns(plan: Plan, cooldown_s: float) -> Plan:
             released[sp] = t
         t += st.cool_s
     return Plan(tuple(steps), plan.settings)
+
+
+#: Duty levels (percent) of the duty and hysteresis sweeps by default.
+DEFAULT_DUTY_LEVELS_PCT = (25.0, 50.0, 75.0, 100.0)
+PLAN_KINDS = ("standard", "duty", "hysteresis")
+#: Seconds of a held path kept below the driver's on-time limit: the commands, and writing
+#: the held step's frames on the real rig, take time with the springs on.
+HELD_MARGIN_S = 2.0
+
+
+def _levels(levels_pct: Sequence[float]) -> tuple[float, ...]:
+    """Sorted, distinct duty levels as fractions; 0 (rest) is measured once anyway, so it goes."""
+    out = sorted({round(float(v), 6) for v in levels_pct})
+    bad = [v for v in out if not 0.0 <= v <= 100.0]
+    if bad:
+        raise CampaignError(f"duty levels are percentages 0-100, got {bad[0]:g}")
+    fractions = tuple(v / 100.0 for v in out if v > 0)
+    if not fractions:
+        raise CampaignError("the duty levels list no level above 0 %")
+    return fractions
+
+
+def _pwm_springs(n_segments: int, pwm_mask: int) -> tuple[set[str], list[str]]:
+    names = [f"{k + 1}{'ABC'[j]}" for k in range(n_segments) for j in range(3)]
+    pwm = {sp for i, sp in enumerate(names) if pwm_mask >> i & 1}
+    return pwm, [sp for sp in names if sp not in pwm]
+
+
+def _no_pwm_note(no_pwm: Sequence[str]) -> tuple[str, ...]:
+    if not no_pwm:
+        return ()
+    return (f"spring(s) {' '.join(no_pwm)} have no PWM pin on the driver: swept on/off only "
+            "(full power), never at a duty in between",)
+
+
+def _duty_grid(config: Configuration, levels: Sequence[float], pwm: set[str]) -> list[dict[str, float]]:
+    """Every combination of the levels over the springs ``config`` heats (non-PWM: full only)."""
+    per = [[lv for lv in levels] if sp in pwm else [1.0] for sp in config.springs]
+    return [dict(zip(config.springs, combo, strict=True)) for combo in itertools.product(*per)]
+
+
+def segment_sweep_configs(n_segments: int) -> list[Configuration]:
+    """Each spring alone, then the pairs a segment allows (AB, BC, CA), base segment first."""
+    singles, pairs = [], []
+    for k in range(n_segments):
+        for state in ("A", "B", "C"):
+            singles.append(Configuration(tuple(state if i == k else "0" for i in range(n_segments))))
+        for state in ("AB", "BC", "CA"):
+            pairs.append(Configuration(tuple(state if i == k else "0" for i in range(n_segments))))
+    return singles + pairs
+
+
+def build_duty_plan(n_segments: int, settings: CampaignSettings,
+                    configs: Sequence[Configuration] | None = None, *,
+                    levels_pct: Sequence[float] = DEFAULT_DUTY_LEVELS_PCT, pwm_mask: int = 0x3F,
+                    repeats: int | None = None, order: str | None = None,
+                    seed: int | None = None) -> Plan:
+    """The duty sweep: rest once, then every configuration (default: each spring alone and the
+    pairs a segment allows) at every combination of the duty levels over its springs, each
+    measured from rest (heat, settle, capture, release, cool: the standard timing).
+
+    ``pwm_mask`` (bit per spring, as the driver's handshake reports it) says which springs
+    can take a duty between 0 and 1; the others are swept on/off only, as the plan's notes say.
+    """
+    levels = _levels(levels_pct)
+    configs = list(configs) if configs is not None else segment_sweep_configs(n_segments)
+    pwm, no_pwm = _pwm_springs(n_segments, pwm_mask)
+    points: list[tuple[Configuration, dict[str, float]]] = [(Configuration.rest(n_segments), {})]
+    for c in configs:
+        if c.n_segments != n_segments:
+            raise CampaignError(f"configuration {c.code!r} is not for a {n_segments}-segment robot")
+        if not c.is_rest:
+            points += [(c, d) for d in _duty_grid(c, levels, pwm)]
+    steps = _sequence(points, settings, repeats, order, seed)
+    return Plan(tuple(steps), settings, _no_pwm_note([sp for sp in no_pwm if any(
+        sp in c.springs for c in configs)]))
+
+
+def _sequence(points: Sequence[tuple[Configuration, Mapping[str, float]]], settings: CampaignSettings,
+              repeats: int | None, order: str | None, seed: int | None) -> list[Step]:
+    """Standard measurements (from rest) of ``points``, repeated and ordered as the settings say."""
+    repeats = settings.repeats if repeats is None else repeats
+    order = settings.order if order is None else order
+    if repeats < 1:
+        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
+    if order not in ("listed", "shuffled"):
+        raise CampaignError(f"order must be 'listed' or 'shuffled', got {order!r}")
+    rng = random.Random(settings.seed if seed is None else seed)
+    sequence = []
+    for r in range(1, repeats + 1):
+        batch = list(points)
+        if order == "shuffled":
+            rng.shuffle(batch)
+        sequence += [(c, d, r) for c, d in batch]
+    steps = []
+    for i, (config, duty, r) in enumerate(sequence):
+        actions = measurement_actions(settings, settings.heat_min_s, settings.settle_max_s,
+                                      0.0 if config.is_rest else settings.cool_s)
+        steps.append(Step(i, config, r, (Heat.at(settings.heat_min_s, duty), *actions[1:])))
+    return steps
+
+
+def build_hysteresis_plan(n_segments: int, settings: CampaignSettings, *,
+                          levels_pct: Sequence[float] = DEFAULT_DUTY_LEVELS_PCT,
+                          pwm_mask: int = 0x3F, max_on_s: float = 15.0,
+                          repeats: int | None = None) -> Plan:
+    """Loading and unloading paths, so that the same point is measured from both sides.
+
+    - Duty: every PWM spring at every level below full power, first from rest (loading,
+      the levels going up), then coming down from full power with the spring held on
+      (unloading: a step at 100 % whose spring stays on into the step at the level,
+      the levels going down).
+    - Configurations: for every pair of springs a segment allows (X, Y), the sequences
+      X -> XY -> Y and Y -> XY -> X with the springs held on between the steps, so XY
+      is measured coming from X and from Y, and X and Y from rest and from XY.
+
+    A path ends with a release and the usual cooling, so every path starts from rest.
+    The board's on-time limit (``max_on_s``) bounds a spring held through a path: the
+    steps of a path settle for at most what keeps it under the limit, with a margin
+    (:data:`HELD_MARGIN_S`).
+    """
+    levels = [lv for lv in _levels(levels_pct) if lv < 1.0]
+    pwm, no_pwm = _pwm_springs(n_segments, pwm_mask)
+    repeats = settings.repeats if repeats is None else repeats
+    if repeats < 1:
+        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
+    s = settings
+    capture_s = (s.frames - 1) * s.frame_interval_s
+    # A spring is held through at most two steps of any path below.
+    settle_max = min(s.settle_max_s, (max_on_s - HELD_MARGIN_S) / 2 - capture_s)
+    if settle_max < s.heat_min_s + (s.settle_frames - 1) * s.settle_interval_s:
+        raise CampaignError(
+            f"two held steps cannot settle within the driver's {max_on_s:g} s on-time limit: "
+            "lower campaign.heat_min_s, settle_frames or frames")
+    paths: list[list[tuple[Configuration, dict[str, float]]]] = []
+    singles = [c for c in segment_sweep_configs(n_segments) if len(c.springs) == 1]
+    pulse = [c for c in singles if c.springs[0] in pwm]
+    for lv in levels:  # loading: from rest, going up
+        paths += [[(c, {c.springs[0]: lv})] for c in pulse]
+    for lv in reversed(levels):  # unloading: from full power, going down
+        paths += [[(c, {}), (c, {c.springs[0]: lv})] for c in pulse]
+    for c in segment_sweep_configs(n_segments):
+        if len(c.springs) != 2:
+            continue
+        k = next(i for i, st in enumerate(c.states) if st != "0")
+        x, y = (Configuration(tuple(letter if i == k else "0" for i in range(n_segments)))
+                for letter in c.states[k])
+        paths += [[(x, {}), (c, {}), (y, {})], [(y, {}), (c, {}), (x, {})]]
+    steps: list[Step] = []
+    rest = Configuration.rest(n_segments)
+    for r in range(1, repeats + 1):
+        steps.append(Step(len(steps), rest, r, measurement_actions(s, s.heat_min_s, settle_max, 0.0)))
+        for path in paths:
+            for i, (config, duty) in enumerate(path):
+                measure = measurement_actions(s, s.heat_min_s, settle_max, s.cool_s)
+                actions = (Heat.at(s.heat_min_s, duty), *measure[1:])
+                if i + 1 < len(path):
+                    actions = actions[:3]  # heat, settle, capture: held into the next step
+                steps.append(Step(len(steps), config, r, actions))
+    notes = ["each duty level is measured from rest (loading) and coming down from full power "
+             "(unloading); the on-time limit keeps a held path to two steps a spring"]
+    if levels and not pulse:
+        notes.append("no spring has a PWM pin: only the configuration sequences are swept")
+    return Plan(tuple(steps), settings, (*notes, *_no_pwm_note(no_pwm)))

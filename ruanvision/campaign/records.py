@@ -12,6 +12,8 @@ A step record (``{"type": "step", ...}``, one journal line per committed step)::
     arcs                        the PCC arc fitted per segment to the medians
     reprocessed                 (re-processed campaigns) the original status and reason
     truth                       (simulated rig) the true markers of the last frame
+    duty                        (a duty sweep) the duty 0-1 of every spring heated, when one
+                                is below full power; absent: every spring at full power
     frame_files                 the JPEGs kept in frames/step-NNNN/, CAMERA-K.jpg
 
 Missing numbers are null in the JSON and NaN (or None) here. Positions are mm in
@@ -249,6 +251,7 @@ class StepRecord:
     frame_files: tuple[str, ...] = ()
     truth: Mapping[str, Any] | None = None
     reprocessed: Mapping[str, Any] | None = None
+    duty: Mapping[str, float] | None = None  # spring -> 0-1, when one is below full power
 
     @property
     def ok(self) -> bool:
@@ -265,7 +268,8 @@ class StepRecord:
             summary={name: MarkerSummary.from_dict(s) for name, s in d.get("summary", {}).items()},
             arcs=tuple(_arc_from_dict(a) for a in d.get("arcs", [])),
             frame_files=tuple(d.get("frame_files", ())), truth=d.get("truth"),
-            reprocessed=d.get("reprocessed"))
+            reprocessed=d.get("reprocessed"),
+            duty={str(k): float(v) for k, v in d["duty"].items()} if d.get("duty") else None)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -280,5 +284,7 @@ class StepRecord:
             out["reprocessed"] = dict(self.reprocessed)
         if self.truth is not None:
             out["truth"] = self.truth
+        if self.duty is not None:
+            out["duty"] = dict(self.duty)
         out["frame_files"] = list(self.frame_files)
         return clean(out)

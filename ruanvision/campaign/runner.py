@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from ..clock import Clock
+from ..configs import spring_names
 from ..errors import CampaignError, SpringCoolingDown
 from ..hardware.cameras import CameraSource, Frames
 from ..hardware.driver import SpringDriver
@@ -67,6 +68,7 @@ class _Attempt:
     t_on: float = 0.0  # robot time the springs went on
     on_s: float = 0.0
     released_at: float | None = None  # robot time they were all switched off
+    problems: list[str] = field(default_factory=list)  # beside the frames' (a spring cut)
 
 
 class Runner:
@@ -83,6 +85,8 @@ class Runner:
         self.emit = emit
         self.settings = plan.settings
         self._step_wall_s: list[float] = []
+        self._duty: dict[str, float] = {}  # duties set on the driver below full power
+        self._held = 0  # springs a held step left on for the next one (bitmask)
 
     # -- the loop -----------------------------------------------------------
     def run(self, done: set[int]) -> RunResult:
@@ -91,22 +95,26 @@ class Runner:
         try:
             for step in remaining:
                 t0 = time.monotonic()
-                self.emit(StepStarted(step, self.eta_s(step)))
+                with self._still():
+                    self.emit(StepStarted(step, self.eta_s(step)))
                 record, captured, backbone = self.measure(step)
-                q = self.settings.jpeg_quality
-                kept = [CapturedFrame(step.index, rec, {name: _jpeg(img, q)
-                                                        for name, img in frames.images.items()})
-                        for frames, rec in captured]
-                after = _Attempt(released_at=self.clock.now())  # cooling runs while the step is written
-                for doc in kept:
-                    self.emit(doc)
-                self.emit(Measurement(record, backbone))
-                result.measured.append(step.index)
-                if not record.ok:
-                    result.failed.append(step.index)
-                for action in _after_release(step.actions):
-                    self._execute(step, action, after)
-                self.emit(StepEnded(step, record))
+                # The cooling runs while the step is written; a held step's springs stay on, so
+                # on the simulated rig its robot time stands still meanwhile.
+                with self._still():
+                    q = self.settings.jpeg_quality
+                    kept = [CapturedFrame(step.index, rec, {name: _jpeg(img, q)
+                                                            for name, img in frames.images.items()})
+                            for frames, rec in captured]
+                    after = _Attempt(released_at=self.clock.now())
+                    for doc in kept:
+                        self.emit(doc)
+                    self.emit(Measurement(record, backbone))
+                    result.measured.append(step.index)
+                    if not record.ok:
+                        result.failed.append(step.index)
+                    for action in _after_release(step.actions):
+                        self._execute(step, action, after)
+                    self.emit(StepEnded(step, record))
                 self._step_wall_s.append(time.monotonic() - t0)
         finally:
             self._safe_off()
@@ -129,7 +137,13 @@ class Runner:
         return self.plan.duration_s(start=step.index) / getattr(self.clock, "speed", 1.0)
 
     def _stage(self, step: Step, name: str) -> None:
-        self.emit(Stage(step, name, self.eta_s(step)))
+        with self._still():
+            self.emit(Stage(step, name, self.eta_s(step)))
+
+    def _still(self) -> contextlib.AbstractContextManager[None]:
+        """Robot time stands still (simulated rig) while springs a held step left on wait for
+        the host's bookkeeping: it is no part of the path's heating."""
+        return self.clock.paused() if self._held else contextlib.nullcontext()
 
     # -- the calibration check ---------------------------------------------
     def check_rest(self) -> dict[str, Any]:
@@ -162,25 +176,34 @@ class Runner:
         problems: list[str] = []
         for attempt in range(1, s.retries + 2):
             if attempt > 1 and step.heats:
+                self.driver.all_off()  # a held step keeps its springs on: never cool them heated
                 self._stage(step, f"cool before retry {attempt}")
                 self.clock.sleep(max(step.cool_s, s.cool_s))
             outcome = self._attempt(step)
             problems = sorted({p for _, rec in outcome.captured
-                               for p in measure.frame_problems(rec.markers, s.max_reprojection_px)})
+                               for p in measure.frame_problems(rec.markers, s.max_reprojection_px)}
+                              | set(outcome.problems))
             attempts.append(Attempt(attempt, tuple(problems), outcome.settled, round(outcome.on_s, 3),
                                     tuple(outcome.settle)))
             if not problems:
                 break
+        with self._still():
+            return self._record(step, attempts, outcome, problems)
+
+    def _record(self, step: Step, attempts: list[Attempt], outcome: _Attempt, problems: list[str]
+                ) -> tuple[StepRecord, list[tuple[Frames, FrameRecord]], np.ndarray | None]:
         names = self.rig.marker_names
         summary = measure.summarize(names, [rec.markers for _, rec in outcome.captured])
         arcs, backbone = measure.fit_step(self.rig, summary)
         truth = outcome.captured[-1][0].truth if outcome.captured else None
         jpeg_names = frame_files([fr.images.keys() for fr, _ in outcome.captured])
+        duty = step.duty
         record = StepRecord(
             index=step.index, config=step.config.code, repeat=step.repeat,
             status="ok" if not problems else "failed", reason="; ".join(problems),
             attempts=tuple(attempts), time=now_iso(), frames=tuple(rec for _, rec in outcome.captured),
-            summary=summary, arcs=arcs, frame_files=jpeg_names, truth=truth)
+            summary=summary, arcs=arcs, frame_files=jpeg_names, truth=truth,
+            duty=duty if any(d < 1.0 for d in duty.values()) else None)
         return record, outcome.captured, backbone
 
     def _grab_and_track(self, index: int) -> tuple[Frames, FrameRecord]:
@@ -191,13 +214,17 @@ class Runner:
             return frames, FrameRecord.from_tracking(result, frames, index)
 
     def _attempt(self, step: Step) -> _Attempt:
-        """Execute the step's actions up to (and including) the release."""
+        """Execute the step's actions up to (and including) the release; a step that holds
+        (no release: a hysteresis path) leaves its springs on for the next step."""
         out = _Attempt()
+        completed = False
         try:
             for action in _until_release(step.actions):
                 self._execute(step, action, out)
+            completed = True
         finally:
-            if out.released_at is None:  # the plan's release did not run, or it has none
+            self._held = step.config.mask if completed and step.holds else 0
+            if out.released_at is None and not self._held:
                 self.driver.all_off()
         out.on_s = self.clock.now() - out.t_on
         return out
@@ -206,6 +233,7 @@ class Runner:
         match action:
             case Heat(min_s=min_s):
                 self._stage(step, "heat" if step.heats else "settle")
+                out.problems += self._check_held(step)
                 self._switch_on(step)
                 out.t_on = self.clock.now()
                 if step.heats:
@@ -219,8 +247,10 @@ class Runner:
                     if k:
                         self.clock.sleep(interval)
                     out.captured.append(self._grab_and_track(k))
+                out.problems += self._check_still_on(step)
             case Release():
-                self.driver.all_off()
+                with self.clock.paused():  # a command's round trip is no robot time (see _switch_on)
+                    self.driver.all_off()
                 out.released_at = self.clock.now()
             case Cool(s=cool_s):
                 self._stage(step, "cool")
@@ -246,11 +276,61 @@ class Runner:
                 return False
             self.clock.sleep(settle.interval_s)
 
+    def _check_held(self, step: Step) -> list[str]:
+        """A step that takes over held springs is measured from the held side only if they
+        are still on (the driver's on-time limit may have cut them in between)."""
+        held, self._held = self._held & step.config.mask, 0
+        status_of = getattr(self.driver, "status", None)
+        if not held or status_of is None:
+            return []
+        with self.clock.paused():
+            status = status_of()
+        off = held & ~status.on_mask
+        if not off:
+            return []
+        names = [sp for i, sp in enumerate(spring_names(step.config.n_segments)) if off >> i & 1]
+        return [f"held spring(s) {' '.join(names)} went off before this step (the driver's on-time "
+                "limit): it was not measured coming from the step before"]
+
+    def _check_still_on(self, step: Step) -> list[str]:
+        """A spring the driver cut (its on-time limit) during the step makes the frames wrong:
+        say so rather than record them as the step's pose."""
+        status_of = getattr(self.driver, "status", None)
+        if not step.heats or status_of is None:
+            return []
+        with self.clock.paused():
+            status = status_of()
+        off = step.config.mask & ~status.on_mask
+        if not off:
+            return []
+        names = [sp for i, sp in enumerate(spring_names(step.config.n_segments)) if off >> i & 1]
+        return [f"spring(s) {' '.join(names)} went off before the capture ended (the driver's "
+                "on-time limit)"]
+
+    def _set_duty(self, step: Step) -> None:
+        """The step's duties on the driver (DUTY before SET), changing only what differs."""
+        change = {sp: d for sp, d in step.duty.items() if self._duty.get(sp, 1.0) != d}
+        if not change:
+            return
+        set_duty = getattr(self.driver, "set_duty", None)
+        if set_duty is None:
+            raise CampaignError(f"step {step.index} ({step.point}) heats below full power, but "
+                                f"the driver {type(self.driver).__name__} cannot set a duty")
+        with self.clock.paused():
+            set_duty(change)
+        self._duty.update(change)
+        for sp in [sp for sp, d in self._duty.items() if d >= 1.0]:
+            del self._duty[sp]
+
     def _switch_on(self, step: Step) -> None:
         """Heat the step's springs; a spring still in the driver's cool-down is waited for."""
+        self._set_duty(step)
         for _ in range(3):
             try:
-                self.driver.set_springs(step.config)
+                # Robot time stands still during the command's round trip: on the simulated
+                # rig at 100x a 10 ms exchange would otherwise be a second of heating.
+                with self.clock.paused():
+                    self.driver.set_springs(step.config)
                 return
             except SpringCoolingDown as exc:
                 self._stage(step, f"wait for {', '.join(exc.springs)} to cool")
@@ -259,8 +339,8 @@ class Runner:
 
 
 def _until_release(actions: tuple[Action, ...]) -> tuple[Action, ...]:
-    """The actions of one attempt: everything up to the first release (the springs come off
-    whatever happens, so a plan without one is released at its end)."""
+    """The actions of one attempt: everything up to the first release (a step without one
+    holds its springs on into the next step; they come off if anything goes wrong)."""
     for i, a in enumerate(actions):
         if isinstance(a, Release):
             return actions[: i + 1]

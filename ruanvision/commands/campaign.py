@@ -16,7 +16,15 @@ from ..campaign import session
 from ..campaign.documents import Document, Stage, StepEnded, StepStarted
 from ..campaign.journal import JOURNAL_NAME, JournalContents, read_journal
 from ..campaign.outputs import MEASUREMENTS_NAME
-from ..campaign.plan import Plan, build_plan, format_duration
+from ..campaign.plan import (
+    DEFAULT_DUTY_LEVELS_PCT,
+    PLAN_KINDS,
+    Plan,
+    build_duty_plan,
+    build_hysteresis_plan,
+    build_plan,
+    format_duration,
+)
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
@@ -36,6 +44,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "With no arguments it runs the 49 configurations on the simulated rig.")
     add_rig_argument(p)
     g = p.add_argument_group("what to measure")
+    g.add_argument("--plan", choices=PLAN_KINDS, default="standard",
+                   help="standard: every configuration at full power; duty: each spring alone and "
+                        "the pairs a segment allows (or --configs) at every combination of the duty "
+                        "levels, each from rest; hysteresis: each level from rest and coming down "
+                        "from full power, and X -> XY -> Y / Y -> XY -> X with the springs held, so "
+                        "the same point is measured from both sides")
+    g.add_argument("--duty-levels", metavar="LIST",
+                   help="duty levels in percent for --plan duty and hysteresis (default: "
+                        f"{','.join(f'{v:g}' for v in DEFAULT_DUTY_LEVELS_PCT)}); springs "
+                        "without a PWM pin are swept on/off only")
     g.add_argument("--configs", metavar="LIST", help="comma-separated configurations, e.g. A/0,AB/C "
                    "(default: all of them)")
     g.add_argument("--max-configs", type=int, metavar="N",
@@ -78,15 +96,38 @@ def _plan_from_args(rig: Rig, args: argparse.Namespace) -> Plan:
         if value is not None and value < 1:
             raise CampaignError(f"{flag} must be at least 1, got {value}")
     settings = session.replace_settings(rig.campaign, frames=args.frames)
-    configs = session.parse_configs(args.configs, rig.robot.n_segments)
-    plan = build_plan(rig.robot.n_segments, settings, configs, repeats=args.repeats,
-                      order=args.order, seed=args.seed,
-                      return_to_rest=False if args.no_return_to_rest else None)
+    n = rig.robot.n_segments
+    configs = session.parse_configs(args.configs, n)
+    if args.plan == "standard":
+        plan = build_plan(n, settings, configs, repeats=args.repeats,
+                          order=args.order, seed=args.seed,
+                          return_to_rest=False if args.no_return_to_rest else None)
+    else:
+        levels = _duty_levels(args.duty_levels)
+        # The board says which pins have PWM and its on-time limit in its handshake; before
+        # it (a dry run on a real port) the shipped firmware's pin table and limits stand in.
+        pwm_mask, max_on_s = devices.expected_pwm_and_on_time(args.port or rig.driver.port)
+        if args.plan == "duty":
+            plan = build_duty_plan(n, settings, configs, levels_pct=levels, pwm_mask=pwm_mask,
+                                   repeats=args.repeats, order=args.order, seed=args.seed)
+        else:
+            plan = build_hysteresis_plan(n, settings, levels_pct=levels, pwm_mask=pwm_mask,
+                                         max_on_s=max_on_s, repeats=args.repeats)
     if args.max_configs is not None:
         if args.max_configs < 1:
             raise CampaignError(f"--max-configs must be at least 1, got {args.max_configs}")
-        plan = Plan(plan.steps[: args.max_configs], plan.settings)
+        plan = Plan(plan.steps[: args.max_configs], plan.settings, plan.notes)
     return plan
+
+
+def _duty_levels(text: str | None) -> tuple[float, ...]:
+    if text is None:
+        return DEFAULT_DUTY_LEVELS_PCT
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise CampaignError(f"--duty-levels: {text!r} is not a comma-separated list of "
+                            "percentages") from None
 
 
 def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -95,11 +136,20 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             ("--out", args.out), ("--rig", args.rig), ("--configs", args.configs),
             ("--repeats", args.repeats), ("--order", args.order), ("--seed", args.seed),
             ("--frames", args.frames), ("--max-configs", args.max_configs),
-            ("--no-return-to-rest", args.no_return_to_rest or None)) if value is not None]
+            ("--no-return-to-rest", args.no_return_to_rest or None),
+            ("--plan", None if args.plan == "standard" else args.plan),
+            ("--duty-levels", args.duty_levels)) if value is not None]
         if clash:
             parser.error(f"--resume continues the recorded plan; {clash[0]} cannot change it")
     if args.camera_device and args.replay:
         parser.error("--camera-device and --replay both choose the cameras: give one of them")
+    if args.plan == "standard" and args.duty_levels is not None:
+        parser.error("--duty-levels needs --plan duty or --plan hysteresis")
+    if args.plan == "hysteresis" and (args.configs or args.order or args.no_return_to_rest):
+        parser.error("--plan hysteresis makes its own sequences: --configs, --order and "
+                     "--no-return-to-rest do not apply")
+    if args.plan == "duty" and args.no_return_to_rest:
+        parser.error("--plan duty measures every point from rest: --no-return-to-rest does not apply")
     if args.speed is not None and not args.speed > 0:
         parser.error(f"--speed must be positive, got {args.speed!r}")
 
@@ -160,6 +210,7 @@ def run_campaign(args: argparse.Namespace) -> int:
         reported = hardware.driver.limits
         if reported is not None:
             plan.check_limits(reported.max_on_s, reported.cooldown_s)
+            plan.check_pwm(reported.pwm_mask)
         if args.resume is None:
             folder = args.out if args.out is not None else session.default_folder(rig)
             try:

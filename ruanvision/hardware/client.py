@@ -31,6 +31,7 @@ import os
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -128,6 +129,7 @@ class SerialDriver:
         self._stop = threading.Event()
         self._heartbeat: threading.Thread | None = None
         self._model_reset(3 * n_segments)
+        self._duty: dict[int, float] = {}  # duties set by set_duty, kept across reconnections
 
     # -- life cycle -------------------------------------------------------------
     def open(self) -> SerialDriver:
@@ -204,6 +206,25 @@ class SerialDriver:
             self._check_cooldown(mask)
             reply = self._transact_locked("SET", p.format_mask(mask))
             self._model_update(reply.int_field("on", 16))
+
+    def set_duty(self, duty: Mapping[str, float]) -> None:
+        """Heating power (PWM duty 0-1) of springs by name (``{"1A": 0.5}``): a spring on
+        changes at once, one off heats at this power when next switched on. Raises
+        DriverRefused (``NOPWM``: a duty between 0 and 1 on a pin without PWM)."""
+        names = spring_names(self.n_segments)
+        bits: dict[int, float] = {}
+        for name, d in duty.items():
+            if name not in names:
+                raise ConfigurationError(f"spring {name!r}: the robot has {self.n_segments} "
+                                         "segment(s)")
+            if not 0.0 <= float(d) <= 1.0:
+                raise ConfigurationError(f"the duty of spring {name} must be 0-1, got {d!r}")
+            bits[names.index(name)] = float(d)
+        with self._lock:
+            self._ensure_open()
+            for i, d in bits.items():
+                self._transact_locked("DUTY", i, round(d * 255))
+                self._duty[i] = d
 
     def all_off(self) -> None:
         with self._lock:
@@ -307,6 +328,8 @@ class SerialDriver:
             self._handshake()
             if self.settings.duty is not None:
                 self._apply_duty(self.settings.duty)
+            for i, d in self._duty.items():  # a reconnection (board reset) forgets them
+                self._transact_locked("DUTY", i, round(d * 255), reconnect=False)
             self._transact_locked("OFF", reconnect=False)
             self._model_reset(self._limits().n_springs)
         except BaseException:
