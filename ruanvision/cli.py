@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "ruanvision.commands.dataset",
     "ruanvision.commands.track",
     "ruanvision.commands.predict",
+    "ruanvision.commands.model",
     "ruanvision.commands.report",
     "ruanvision.commands.review",
     "ruanvision.commands.calibrate",

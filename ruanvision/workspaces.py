@@ -168,6 +168,15 @@ def poses_from_frame(df: pd.DataFrame, rig: Rig, where: str, lines: Sequence[int
     """Check and read a table in the dataset's column layout (or the import form)."""
     lines = list(lines) if lines is not None else list(range(2, len(df) + 2))
     df = df.astype(str) if not df.empty else df
+    notes = list(notes)
+    if "point" in df.columns and "config" in df.columns:
+        # A duty sweep's dataset: the workspace is its points at full power.
+        full = (df["point"] == df["config"]).to_numpy()
+        if not full.all():
+            notes.append(f"{where}: {int((~full).sum())} point(s) heated below full power left out "
+                         "(the workspace is the configurations at full power)")
+            lines = [ln for ln, keep in zip(lines, full, strict=True) if keep]
+            df = df[full].reset_index(drop=True)
     if "config" not in df.columns:
         raise DatasetError(f"{where}: column 'config' is missing (expected the dataset's layout: "
                            "config, then M_x_mm, M_y_mm, M_z_mm per marker)")
@@ -195,7 +204,6 @@ def poses_from_frame(df: pd.DataFrame, rig: Rig, where: str, lines: Sequence[int
     C, M = len(codes), len(names)
     P = np.full((C, M, 3), np.nan)
     A = np.full((C, M, 3), np.nan)
-    notes = list(notes)
     has_axes = False
     present = 0
     for i, name in enumerate(names):
