@@ -340,7 +340,8 @@ def reach(matrix: pd.DataFrame, target_mm: Sequence[float], *, tilt_deg: float |
     for i in order[: max(1, top + 1)]:
         r = m.iloc[i]
         cands.append(ReachCandidate(
-            str(r["config"]), str(r["springs"]), (float(P[i, 0]), float(P[i, 1]), float(P[i, 2])),
+            str(r["point"]) if "point" in r.index else str(r["config"]), str(r["springs"]),
+            (float(P[i, 0]), float(P[i, 1]), float(P[i, 2])),
             float(r["ee_tilt_deg"]), float(r["ee_direction_deg"]), float(dist[i]),
             None if angle is None else float(angle[i]), float(cost[i])))
     return Reach((float(target[0]), float(target[1]), float(target[2])), cands[0],

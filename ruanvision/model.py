@@ -369,7 +369,8 @@ class LearnedModel:
             gp = GpResidual.from_dict(d["gp"]) if d.get("gp") else None
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{path}: the model lacks or garbles {exc}") from None
-        info = {k: v for k, v in d.items() if k in ("training", "cross_validation", "created")}
+        info = {k: v for k, v in d.items()
+                if k in ("training", "cross_validation", "created", "end_effector_mm")}
         return cls(rig, pcc, curves, gp, tuple(d.get("pwm_springs", [])), info)
 
 
@@ -482,14 +483,17 @@ def _axis(tilt: float, direction: float) -> F64:
     return np.array([math.sin(t) * math.cos(d), math.sin(t) * math.sin(d), math.cos(t)])
 
 
-def inverse(model: LearnedModel, target_mm: Sequence[float], *, tilt_deg: float | None = None,
+def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: float | None = None,
             direction_deg: float | None = None, mm_per_deg: float = 1.0, samples: int = 48,
-            refine: int = 6, seed: int = 0) -> Inverse:
+            refine: int = 6, seed: int = 0, start: Inverse | None = None) -> Inverse:
     """The configuration and duties whose predicted end effector is nearest ``target_mm`` (and
     its orientation, weighted ``mm_per_deg`` mm per degree, when a tilt is given).
 
     Every safe configuration is sampled at random duties (PWM springs; the others at full
-    power), the best few refined by bounded least squares.
+    power), the best few refined by bounded least squares. With ``start`` (the answer for a
+    nearby target), its configuration is refined from its duties first, and kept unless the
+    search finds a prediction nearer by more than a millimetre: a closed loop then moves
+    the duties smoothly instead of jumping between configurations.
     """
     target = np.asarray(target_mm, dtype=float)
     springs = model.springs
@@ -526,10 +530,13 @@ def inverse(model: LearnedModel, target_mm: Sequence[float], *, tilt_deg: float 
         return np.hypot(dist, mm_per_deg * angle), angle
 
     cost, _ = costs(D)
-    best_i = np.argsort(cost)[: max(1, refine)]
+    best_i = [int(i) for i in np.argsort(cost)[: max(1, refine)]]
+    if start is not None:
+        candidates.append((start.config, start.duty_vector(springs)))
+        best_i.insert(0, len(candidates) - 1)
     best: tuple[float, Configuration, F64] | None = None
     for i in best_i:
-        config, d0 = candidates[int(i)]
+        config, d0 = candidates[i]
         free = [springs.index(sp) for sp in config.springs if sp in model.pwm]
         d = d0.copy()
         if free:
@@ -548,7 +555,7 @@ def inverse(model: LearnedModel, target_mm: Sequence[float], *, tilt_deg: float 
 
             sol = least_squares(residual, d0[free], bounds=(0.0, 1.0), diff_step=1e-3, xtol=1e-8)
             d[free] = sol.x
-        c = float(costs(d[None])[0][0])
+        c = float(costs(d[None])[0][0]) + (1.0 if start is not None and i != best_i[0] else 0.0)
         if best is None or c < best[0]:
             best = (c, config, d)
     assert best is not None
@@ -580,6 +587,9 @@ def provenance(runs: Sequence[str], data: TrainingData, cv: pd.DataFrame | None,
                             "training": {"runs": list(runs), "points": len(data.points),
                                          "distinct_points": len(set(data.points)),
                                          "full_power_points": int(data.full_power.sum())}}
+    ee = data.rig.marker_names.index(data.rig.end_effector)
+    # The measured workspace: reach --go tells a target outside its hull from one inside.
+    info["end_effector_mm"] = np.round(data.positions_mm[:, ee], 4).tolist()
     if cv is not None:
         info["cross_validation"] = {"folds": folds, "groups": "measured points (a configuration at "
                                     "its duties): all of a point's frames and repeats held out together",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from .. import dataset as ds
@@ -26,12 +27,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_dataset)
 
     r = sub.add_parser(
-        "reach", help="which springs bring the end effector to a point",
+        "reach", help="which springs bring the end effector to a point (--go: drive it there)",
         description="Find the measured configuration whose end effector is nearest the target "
                     "(position, and orientation when --tilt is given), with the next best few, and "
-                    "warn when the target lies outside the measured workspace (its convex hull).")
-    r.add_argument("--matrix", required=True, type=Path, metavar="M",
-                   help="matrix.csv, or a campaign folder holding one")
+                    "warn when the target lies outside the measured workspace (its convex hull). "
+                    "With --go and a learned model (ruanvision model fit): pick duties from the "
+                    "model, drive the robot, measure with the cameras, correct and repeat until "
+                    "within --tolerance-mm, at most --max-iterations times, or say why it stopped; "
+                    "every iteration is a campaign step in the --out folder, and the springs end off.")
+    r.add_argument("--matrix", type=Path, metavar="M",
+                   help="matrix.csv, or a campaign folder holding one (the nearest configuration)")
     r.add_argument("x", type=float, help="target x (mm, rig world frame)")
     r.add_argument("y", type=float, help="target y (mm)")
     r.add_argument("z", type=float, help="target z (mm, down from the base)")
@@ -42,6 +47,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="weight of orientation: degrees of error that cost as much as 1 mm")
     r.add_argument("--top", type=int, default=3, help="how many runners-up to show")
     r.add_argument("--json", action="store_true", help="print the answer as JSON")
+    g = r.add_argument_group("closed loop (--go)")
+    g.add_argument("--go", action="store_true",
+                   help="drive the robot there, closed by the cameras (needs --model)")
+    g.add_argument("--model", type=Path, metavar="JSON", help="the learned model (ruanvision model fit)")
+    g.add_argument("--tolerance-mm", type=float, default=1.0, help="close enough: the end effector's "
+                   "measured distance from the target")
+    g.add_argument("--max-iterations", type=int, default=10, metavar="N",
+                   help="iterations (each a measured step) before giving up")
+    g.add_argument("--out", type=Path, metavar="DIR",
+                   help="the folder of the iterations (default: recordings/reach-<date>-<time>)")
+    g.add_argument("--port", help="SMA driver: 'sim', a serial device or a pyserial URL (default: the "
+                   "model's rig's [driver] port)")
+    g.add_argument("--camera-device", action="append", default=[], metavar="NAME=DEV",
+                   help="use a capture device for camera NAME; give one per camera")
+    g.add_argument("--speed", type=float, help="simulated rig only: times faster than real time "
+                   "(default: the rig's [campaign] sim_speed)")
     r.set_defaults(func=run_reach, parser=r)
 
 
@@ -73,6 +94,10 @@ def run_reach(args: argparse.Namespace) -> int:
         args.parser.error("--direction needs --tilt")
     if args.top < 0:
         args.parser.error("--top must not be negative")
+    if args.go:
+        return run_reach_go(args)
+    if args.matrix is None:
+        args.parser.error("give --matrix (the nearest measured configuration), or --go with --model")
     matrix = ds.load_matrix(args.matrix)
     answer = ds.reach(matrix, (args.x, args.y, args.z), tilt_deg=args.tilt,
                       direction_deg=args.direction, mm_per_deg=args.mm_per_deg, top=args.top)
@@ -80,7 +105,8 @@ def run_reach(args: argparse.Namespace) -> int:
         print(json.dumps(answer.to_dict()))
         return 0
     b = answer.best
-    print(f"target ({args.x:g}, {args.y:g}, {args.z:g}) mm: configuration {b.config} "
+    kind = "point" if "@" in b.config else "configuration"
+    print(f"target ({args.x:g}, {args.y:g}, {args.z:g}) mm: {kind} {b.config} "
           f"(springs {b.springs}) reaches ({b.position_mm[0]:.1f}, {b.position_mm[1]:.1f}, "
           f"{b.position_mm[2]:.1f}) mm, {b.distance_mm:.1f} mm away"
           + (f", {b.angle_deg:.1f} deg off" if b.angle_deg is not None else ""))
@@ -91,3 +117,69 @@ def run_reach(args: argparse.Namespace) -> int:
         print("warning: the target lies outside the measured workspace (the convex hull of the "
               "measured end-effector positions): no configuration is known to reach it")
     return 0
+
+
+def run_reach_go(args: argparse.Namespace) -> int:
+    """``reach --go``: the closed loop on the rig (see :mod:`ruanvision.reach`)."""
+    import signal
+    from types import FrameType
+
+    from .. import devices
+    from ..campaign.runner import Terminated
+    from ..model import LearnedModel
+    from ..reach import go
+    from . import device_spec, parse_assignments
+
+    if args.model is None:
+        args.parser.error("--go needs --model (a learned model: ruanvision model fit)")
+    if args.matrix is not None:
+        args.parser.error("--go drives from --model; --matrix is for the nearest configuration")
+    if not args.tolerance_mm > 0:
+        args.parser.error(f"--tolerance-mm must be positive, got {args.tolerance_mm!r}")
+    if args.max_iterations < 1:
+        args.parser.error(f"--max-iterations must be at least 1, got {args.max_iterations}")
+    model = LearnedModel.load(args.model)
+    rig = model.rig
+    folder = args.out
+    if folder is None:
+        from ..campaign.session import default_folder
+
+        folder = default_folder(rig).with_name("reach-" + default_folder(rig).name.split("-", 2)[-1])
+    capture = {k: device_spec(v) for k, v in
+               parse_assignments(args.camera_device, "--camera-device").items()}
+    hardware = devices.open_campaign_hardware(rig, port=args.port or rig.driver.port,
+                                              capture_devices=capture, speed=args.speed)
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, on_term)
+
+    def progress(it: object) -> None:
+        if not args.json:
+            from ..reach import Iteration
+
+            assert isinstance(it, Iteration)
+            m = it.measured_mm
+            where = f"({m[0]:.2f}, {m[1]:.2f}, {m[2]:.2f})" if m else "not found"
+            print(f"  iteration {it.index}: {it.point:24s} measured {where} mm, miss {it.miss_mm:.2f} mm")
+
+    try:
+        result = go(model, hardware, folder, (args.x, args.y, args.z), tilt_deg=args.tilt,
+                    direction_deg=args.direction, mm_per_deg=args.mm_per_deg,
+                    tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, progress=progress)
+    except (KeyboardInterrupt, Terminated) as exc:
+        print(f"ruanvision: reach stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
+              f"springs are off; the iterations so far are in {folder}", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    elif result.reached:
+        print(f"reached ({args.x:g}, {args.y:g}, {args.z:g}) mm within {result.miss_mm:.2f} mm in "
+              f"{len(result.iterations)} iteration(s); springs off; recorded in {folder}")
+    else:
+        print(f"not reached: {result.stopped}; springs off; recorded in {folder}")
+    return 0 if result.reached else 1

@@ -1,0 +1,217 @@
+"""Reach closed by the cameras: duties from the learned model, driven, measured, corrected.
+
+Each iteration asks the model (:mod:`ruanvision.model`) for the configuration and
+duties that bring the end effector to an *aim*, measures them as a campaign step
+(heat at the duties, settle, capture and track, release, cool to rest: the same
+runner, the same safety rules, the same journal), and moves the aim by the
+measured miss (``aim += target - measured``), so that the model's own error is
+taken out. It stops when the end effector is within the tolerance, after the
+most iterations allowed, or says why it stopped: the target is outside the
+workspace (the convex hull of the points the model was fitted on, or farther
+than the model can reach), a spring's on-time limit cut a measurement, the
+measurement failed, or the miss stopped shrinking.
+
+The folder is a campaign's (``journal.jsonl``, ``frames/``, ``campaign.rrd``,
+``measurements.csv``): one step per iteration, and a ``reach`` event per
+iteration with the aim, the duties, the prediction and the miss.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .campaign import session
+from .campaign.documents import Dispatcher, Document, Event, Measurement
+from .campaign.outputs import JournalWriter
+from .campaign.plan import Heat, Plan, Step, measurement_actions
+from .campaign.records import StepRecord
+from .campaign.runner import Runner
+from .model import Inverse, LearnedModel, inverse
+from .workspaces import json_safe
+
+#: The model's nearest point this far from the aim (in tolerances) means "outside the workspace".
+_UNREACHABLE_TOLERANCES = 5.0
+#: The miss must shrink by this much (mm) within two iterations, or the loop has stalled.
+_MIN_GAIN_MM = 0.05
+
+
+@dataclass(frozen=True)
+class Iteration:
+    index: int
+    aim_mm: tuple[float, float, float]
+    point: str
+    duty: dict[str, float]
+    predicted_mm: tuple[float, float, float]
+    measured_mm: tuple[float, float, float] | None
+    miss_mm: float  # distance of the measured end effector from the target (NaN: not measured)
+    tilt_deg: float
+    direction_deg: float
+    status: str  # the step's
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return json_safe({"iteration": self.index, "aim_mm": list(self.aim_mm), "point": self.point,
+                          "duty": self.duty, "predicted_mm": list(self.predicted_mm),
+                          "measured_mm": list(self.measured_mm) if self.measured_mm else None,
+                          "miss_mm": self.miss_mm, "tilt_deg": self.tilt_deg,
+                          "direction_deg": self.direction_deg, "status": self.status,
+                          "reason": self.reason})
+
+
+@dataclass
+class ReachResult:
+    target_mm: tuple[float, float, float]
+    reached: bool = False
+    stopped: str = ""  # why it stopped, when it did not reach
+    inside_hull: bool | None = None
+    iterations: list[Iteration] = field(default_factory=list)
+    folder: Path | None = None
+
+    @property
+    def miss_mm(self) -> float:
+        misses = [it.miss_mm for it in self.iterations if math.isfinite(it.miss_mm)]
+        return misses[-1] if misses else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        return json_safe({"target_mm": list(self.target_mm), "reached": self.reached,
+                          "stopped": self.stopped, "inside_workspace": self.inside_hull,
+                          "miss_mm": self.miss_mm, "iterations": [it.to_dict() for it in self.iterations],
+                          "folder": str(self.folder) if self.folder else None})
+
+
+def inside_hull(points_mm: np.ndarray, target_mm: Sequence[float] | np.ndarray) -> bool | None:
+    """Whether the target is inside the convex hull of the points (None: they span no volume)."""
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return bool(Delaunay(np.asarray(points_mm, float)).find_simplex(
+            np.asarray(target_mm, float)[None])[0] >= 0)
+    except (QhullError, ValueError):
+        return None
+
+
+def reach_step(index: int, answer: Inverse, plan_settings: Any) -> Step:
+    """One iteration as a campaign step: the standard measurement at the model's duties."""
+    s = plan_settings
+    actions = measurement_actions(s, s.heat_min_s, s.settle_max_s, s.cool_s)
+    return Step(index, answer.config, 1, (Heat.at(s.heat_min_s, answer.duty), *actions[1:]))
+
+
+def go(model: LearnedModel, hardware: session.Hardware, folder: Path, target_mm: Sequence[float], *,
+       tilt_deg: float | None = None, direction_deg: float | None = None, mm_per_deg: float = 1.0,
+       tolerance_mm: float = 1.0, max_iterations: int = 10,
+       progress: Callable[[Iteration], None] | None = None) -> ReachResult:
+    """Drive the end effector to ``target_mm`` (see the module doc); the springs are off when
+    this returns or raises."""
+    rig = model.rig
+    target = np.asarray(target_mm, dtype=float)
+    result = ReachResult((float(target[0]), float(target[1]), float(target[2])), folder=folder)
+    hull = model.info.get("end_effector_mm")
+    result.inside_hull = inside_hull(np.asarray(hull), target) if hull else None
+    settings = rig.campaign
+    header = {"target_mm": list(result.target_mm), "tilt_deg": tilt_deg, "direction_deg": direction_deg,
+              "tolerance_mm": tolerance_mm, "max_iterations": max_iterations,
+              "inside_workspace": result.inside_hull}
+    camp = session.create(folder, rig, Plan((), settings), hardware.description,
+                          extra={"reach": json_safe(header)})
+    journal = JournalWriter(folder)
+    bus = Dispatcher(journal, session.outputs(camp))
+    records: list[StepRecord] = []
+
+    def emit(doc: Document) -> None:
+        bus(doc)
+        if isinstance(doc, Measurement):
+            records.append(doc.record)
+
+    try:
+        emit(Event("start", f"reach ({target[0]:g}, {target[1]:g}, {target[2]:g}) mm",
+                   {"hardware": hardware.description, "reach": json_safe(header)}))
+        try:
+            _loop(model, hardware, emit, records, result, target, tilt_deg, direction_deg, mm_per_deg,
+                  tolerance_mm, max_iterations, progress)
+        except BaseException as exc:
+            reason = ("interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt)
+                      else f"{type(exc).__name__}: {exc}")
+            with contextlib.suppress(Exception):
+                emit(Event("interrupted", reason, level="ERROR"))
+            raise
+        emit(Event("end", "reached" if result.reached else f"stopped: {result.stopped}",
+                   {"result": result.to_dict()}))
+    finally:
+        with contextlib.suppress(Exception):
+            hardware.driver.all_off()
+        with contextlib.suppress(Exception):
+            hardware.close()
+        bus.close()
+    return result
+
+
+def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Document], None],
+          records: list[StepRecord], result: ReachResult, target: np.ndarray, tilt_deg: float | None,
+          direction_deg: float | None, mm_per_deg: float, tolerance_mm: float, max_iterations: int,
+          progress: Callable[[Iteration], None] | None) -> None:
+    rig = model.rig
+    ee = rig.end_effector
+    if result.inside_hull is False:
+        result.stopped = ("the target is outside the workspace (the convex hull of the points the "
+                          "model was fitted on)")
+        return
+    limits = hardware.driver.limits
+    aim = target.copy()
+    best = math.inf
+    stalled = 0
+    answer: Inverse | None = None
+    for k in range(max_iterations):
+        answer = inverse(model, aim, tilt_deg=tilt_deg, direction_deg=direction_deg, mm_per_deg=mm_per_deg,
+                         seed=k, start=answer)
+        if k == 0 and answer.distance_mm > _UNREACHABLE_TOLERANCES * tolerance_mm:
+            result.stopped = (f"the target is outside the workspace: the model's nearest point "
+                              f"({answer.point}) is {answer.distance_mm:.1f} mm from it")
+            return
+        step = reach_step(k, answer, rig.campaign)
+        plan = Plan((step,), rig.campaign)
+        if limits is not None:
+            plan.check_limits(limits.max_on_s, limits.cooldown_s)
+            plan.check_pwm(limits.pwm_mask)
+        runner = Runner(plan, rig, driver=hardware.driver, cameras=hardware.cameras,
+                        tracker=hardware.tracker, clock=hardware.clock, emit=emit)
+        runner.run(set())
+        record = records[-1]
+        s = record.summary.get(ee)
+        measured = s.position_mm if s is not None and s.n else None
+        miss = float(np.linalg.norm(np.asarray(measured) - target)) if measured is not None else math.nan
+        it = Iteration(k, (float(aim[0]), float(aim[1]), float(aim[2])), answer.point, dict(answer.duty),
+                       answer.position_mm, measured, miss,
+                       s.tilt_deg if s is not None else math.nan,
+                       s.direction_deg if s is not None else math.nan, record.status, record.reason)
+        result.iterations.append(it)
+        emit(Event("reach", f"iteration {k}: {answer.point}, miss "
+                   + (f"{miss:.2f} mm" if math.isfinite(miss) else "not measured"),
+                   {"iteration": it.to_dict()}))
+        if progress is not None:
+            progress(it)
+        if not record.ok or measured is None:
+            why = record.reason or "the end effector was not found"
+            result.stopped = ("a spring's on-time limit cut the measurement: " + why
+                              if "on-time limit" in why else f"the measurement failed: {why}")
+            return
+        if miss <= tolerance_mm:
+            result.reached = True
+            return
+        if miss < best - _MIN_GAIN_MM:
+            best, stalled = miss, 0
+        else:
+            stalled += 1
+            if stalled >= 2:
+                result.stopped = f"no improvement: the miss stays at {best:.2f} mm or more"
+                return
+        aim = aim + (target - np.asarray(measured))
+    result.stopped = f"{max_iterations} iteration(s) without coming within {tolerance_mm:g} mm"
+
