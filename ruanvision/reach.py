@@ -97,6 +97,32 @@ def inside_hull(points_mm: np.ndarray, target_mm: Sequence[float] | np.ndarray) 
         return None
 
 
+def _jacobian(model: LearnedModel, d: np.ndarray, free: list[int], h: float = 0.02) -> np.ndarray:
+    """(3, F) the model's end-effector sensitivity to the free springs' duties (mm per unit)."""
+    base = model.end_effector_mm(d[None])[0]
+    cols = []
+    for j in free:
+        e = d.copy()
+        e[j] = e[j] - h if e[j] + h > 1.0 else e[j] + h
+        cols.append((model.end_effector_mm(e[None])[0] - base) / (e[j] - d[j]))
+    return np.column_stack(cols)
+
+
+def _step(J: np.ndarray, d: np.ndarray, miss: np.ndarray, max_move: float = 0.25) -> np.ndarray:
+    """Duties that move by ``miss`` under ``J``: bounded least squares, within 0-1 and
+    ``max_move`` of where they are (the map is only locally linear)."""
+    from scipy.optimize import lsq_linear
+
+    lo = np.maximum(0.0, d - max_move) - d
+    hi = np.minimum(1.0, d + max_move) - d
+    ok = hi > lo
+    delta = np.zeros_like(d)
+    if ok.any():
+        sol = lsq_linear(J[:, ok], miss, bounds=(lo[ok], np.maximum(hi[ok], lo[ok] + 1e-12)))
+        delta[ok] = sol.x
+    return np.clip(d + delta, 0.0, 1.0)
+
+
 def reach_step(index: int, answer: Inverse, plan_settings: Any) -> Step:
     """One iteration as a campaign step: the standard measurement at the model's duties."""
     s = plan_settings
@@ -164,18 +190,23 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
                           "model was fitted on)")
         return
     limits = hardware.driver.limits
-    aim = target.copy()
+    springs = model.springs
+    answer = inverse(model, target, tilt_deg=tilt_deg, direction_deg=direction_deg, mm_per_deg=mm_per_deg)
+    if answer.distance_mm > _UNREACHABLE_TOLERANCES * tolerance_mm:
+        result.stopped = (f"the target is outside the workspace: the model's nearest point "
+                          f"({answer.point}) is {answer.distance_mm:.1f} mm from it")
+        return
+    config = answer.config
+    free = [springs.index(sp) for sp in config.springs if sp in model.pwm]
+    d = answer.duty_vector(springs)
     best = math.inf
     stalled = 0
-    answer: Inverse | None = None
+    J: np.ndarray | None = None
+    last: tuple[np.ndarray, np.ndarray] | None = None
     for k in range(max_iterations):
-        answer = inverse(model, aim, tilt_deg=tilt_deg, direction_deg=direction_deg, mm_per_deg=mm_per_deg,
-                         seed=k, start=answer)
-        if k == 0 and answer.distance_mm > _UNREACHABLE_TOLERANCES * tolerance_mm:
-            result.stopped = (f"the target is outside the workspace: the model's nearest point "
-                              f"({answer.point}) is {answer.distance_mm:.1f} mm from it")
-            return
-        step = reach_step(k, answer, rig.campaign)
+        duty = {sp: float(round(d[springs.index(sp)], 4)) for sp in config.springs}
+        step = reach_step(k, Inverse(config, duty, answer.position_mm, answer.tilt_deg, answer.direction_deg,
+                                     answer.distance_mm, answer.angle_deg), rig.campaign)
         plan = Plan((step,), rig.campaign)
         if limits is not None:
             plan.check_limits(limits.max_on_s, limits.cooldown_s)
@@ -187,12 +218,13 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
         s = record.summary.get(ee)
         measured = s.position_mm if s is not None and s.n else None
         miss = float(np.linalg.norm(np.asarray(measured) - target)) if measured is not None else math.nan
-        it = Iteration(k, (float(aim[0]), float(aim[1]), float(aim[2])), answer.point, dict(answer.duty),
-                       answer.position_mm, measured, miss,
+        predicted = model.end_effector_mm(d[None])[0]
+        it = Iteration(k, (float(target[0]), float(target[1]), float(target[2])), step.point, duty,
+                       (float(predicted[0]), float(predicted[1]), float(predicted[2])), measured, miss,
                        s.tilt_deg if s is not None else math.nan,
                        s.direction_deg if s is not None else math.nan, record.status, record.reason)
         result.iterations.append(it)
-        emit(Event("reach", f"iteration {k}: {answer.point}, miss "
+        emit(Event("reach", f"iteration {k}: {step.point}, miss "
                    + (f"{miss:.2f} mm" if math.isfinite(miss) else "not measured"),
                    {"iteration": it.to_dict()}))
         if progress is not None:
@@ -212,6 +244,21 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
             if stalled >= 2:
                 result.stopped = f"no improvement: the miss stays at {best:.2f} mm or more"
                 return
-        aim = aim + (target - np.asarray(measured))
+        if not free:
+            result.stopped = (f"no improvement possible: {config.code}'s springs have no PWM, so their "
+                              f"duties cannot be corrected (miss {miss:.2f} mm)")
+            return
+        p = np.asarray(measured, dtype=float)
+        # Quasi-Newton in duty space: the model's sensitivity to start, then corrected by what
+        # each move really did (Broyden), so a model that is off in gain still converges.
+        if J is None:
+            J = _jacobian(model, d, free)
+        elif last is not None:
+            dd, dp = d[free] - last[0][free], p - last[1]
+            if float(dd @ dd) > 1e-10:
+                J = J + np.outer(dp - J @ dd, dd) / float(dd @ dd)
+        last = (d.copy(), p)
+        d = d.copy()
+        d[free] = _step(J, d[free], target - p)
     result.stopped = f"{max_iterations} iteration(s) without coming within {tolerance_mm:g} mm"
 
