@@ -120,3 +120,27 @@ def test_the_runner_holds_springs_through_a_path_and_sets_duties_before_switchin
                                                                          "unloading")
     assert row["seg2_d_mm"] == pytest.approx(np.linalg.norm(tip[3] - tip[1]), abs=0.2)
     assert set(data.loops["branch"]) == {"loading", "unloading"}
+
+
+def test_the_report_has_a_hysteresis_section_and_the_loops(tmp_path, sim_rig):
+    plan = build_hysteresis_plan(2, sim_rig.campaign, levels_pct=(50, 100))
+    i = next(i for i, st in enumerate(plan.steps) if st.holds)
+    loading = next(st for st in plan.steps if st.point == "A/0@1A=50" and not st.holds)
+    steps = [plan.steps[0], loading, plan.steps[i], plan.steps[i + 1]]
+    plan = Plan(tuple(Step(k, st.config, 1, st.actions) for k, st in enumerate(steps)), plan.settings)
+    hw, *_ = make_hardware(sim_rig)
+    session.run(session.create(tmp_path / "h", sim_rig, plan, hw.description), hw, check_rest=False)
+
+    from ruanvision.commands.report import _hysteresis_of
+    from ruanvision.report import make_report
+    from ruanvision.workspaces import load_poses
+
+    tables = _hysteresis_of(tmp_path / "h")
+    assert tables is not None and len(tables[0]) == 1
+    poses = load_poses(tmp_path / "h", sim_rig)
+    assert poses.configs == ("0/0", "A/0")  # the point below full power is no workspace point
+    report = make_report(poses, poses, tmp_path / "report", sim_rig, recording=False, hysteresis=tables)
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "## Hysteresis" in text and "| A/0@1A=50 | unloading | rest | A/0 |" in text
+    assert (tmp_path / "report" / "hysteresis_loops.png").stat().st_size > 10_000
+    assert tmp_path / "report" / "hysteresis.csv" in report.files

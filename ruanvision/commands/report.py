@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from ..rig import Rig, resolve_rig
 from ..workspaces import campaign_rig, load_poses
@@ -51,6 +52,25 @@ def _rig_for(args: argparse.Namespace) -> Rig:
     return resolve_rig(args.rig)
 
 
+def _hysteresis_of(measured: Path) -> tuple[Any, Any] | None:
+    """The measured campaign's hysteresis tables (a folder's journal, or the CSVs beside a
+    dataset.csv), when it measured points from two sides."""
+    import pandas as pd
+
+    from .. import dataset
+    from ..hysteresis import HYSTERESIS_NAME, LOOPS_NAME
+
+    folder = measured if measured.is_dir() else measured.parent
+    if measured.is_dir() and (folder / "journal.jsonl").is_file():
+        data = dataset.build_from_folder(folder)
+        return (data.hysteresis, data.loops) if len(data.hysteresis) else None
+    if (folder / HYSTERESIS_NAME).is_file():
+        loops = folder / LOOPS_NAME
+        return (pd.read_csv(folder / HYSTERESIS_NAME),
+                pd.read_csv(loops) if loops.is_file() else pd.DataFrame())
+    return None
+
+
 def run_report(args: argparse.Namespace) -> int:
     from ..errors import DatasetError
     from ..report import make_report  # matplotlib: only when a report is made
@@ -66,7 +86,8 @@ def run_report(args: argparse.Namespace) -> int:
     measured = load_poses(args.measured, rig)
     predicted = load_poses(args.predicted, rig)
     report = make_report(measured, predicted, args.out, rig, title=args.title,
-                         recording=not args.no_recording, figure_formats=formats, dpi=args.dpi)
+                         recording=not args.no_recording, figure_formats=formats, dpi=args.dpi,
+                         hysteresis=_hysteresis_of(args.measured))
     c = report.comparison
     for note in c.notes:
         print(f"note: {note}", file=sys.stderr)

@@ -13,6 +13,8 @@ and writes, into one folder:
 - ``positions_MARKER.png`` (x-y, x-z, y-z planes: the paper's Figure 10 for the
   end effector) and ``errors.png`` (per-configuration error bars), in each of the
   figure formats asked for (PNG, SVG, PDF),
+- with the measured campaign's hysteresis tables: a Hysteresis section and
+  ``hysteresis_loops.png`` (per spring, the pose against the duty, loading and unloading),
 - ``report.rrd`` (Rerun: the two point clouds side by side),
 - ``summary.json`` (what ``ruanvision report --json`` prints).
 
@@ -31,8 +33,8 @@ from ..rig import Rig
 from ..workspaces import Poses, json_safe
 from .clouds import write_recording
 from .compare import Comparison, compare
-from .documents import Image, report_blocks, to_html, to_markdown
-from .plots import DPI, check_formats, error_bars, plane_plots
+from .documents import Image, hysteresis_blocks, report_blocks, to_html, to_markdown
+from .plots import DPI, check_formats, error_bars, hysteresis_loops, plane_plots
 
 DEFAULT_TITLE = "Measured versus predicted workspace"
 
@@ -47,9 +49,11 @@ class Report:
 
 def make_report(measured: Poses, predicted: Poses, folder: Path, rig: Rig, *,
                 title: str = DEFAULT_TITLE, recording: bool = True,
-                figure_formats: tuple[str, ...] = ("png",), dpi: float = DPI) -> Report:
+                figure_formats: tuple[str, ...] = ("png",), dpi: float = DPI,
+                hysteresis: tuple[Any, Any] | None = None) -> Report:
     """Compare ``predicted`` with ``measured`` and write every output into ``folder``;
-    the figures in each of ``figure_formats`` (png, svg, pdf), PNGs at ``dpi``."""
+    the figures in each of ``figure_formats`` (png, svg, pdf), PNGs at ``dpi``.
+    ``hysteresis``: the measured campaign's (hysteresis.csv, hysteresis_loops.csv) tables."""
     formats = check_formats(figure_formats)
     if not 20 <= dpi <= 1200:
         raise DatasetError(f"figure resolution {dpi!r} dpi is outside 20-1200")
@@ -95,10 +99,22 @@ def make_report(measured: Poses, predicted: Poses, folder: Path, rig: Rig, *,
     figs = error_bars(c, folder / "errors", formats=formats, dpi=dpi)
     images.append(Image(figs.paths, "per configuration: position error and tilt error of every marker"))
     files += [p for im in images for p in im.paths]
+    extra = []
+    if hysteresis is not None and len(hysteresis[0]):
+        table("hysteresis.csv", hysteresis[0])
+        loop_images = []
+        if len(hysteresis[1]):
+            figs = hysteresis_loops(hysteresis[1], c.end_effector, folder / "hysteresis_loops",
+                                    formats=formats, dpi=dpi)
+            loop_images.append(Image(figs.paths, "per spring heated alone: the end effector's distance "
+                                                 "from its pose at the lowest level against the duty, "
+                                                 "loading (from rest) and unloading (from full power)"))
+            files += list(figs.paths)
+        extra = hysteresis_blocks(hysteresis[0], c.end_effector, loop_images)
     if recording:
         files.append(write_recording(folder / "report.rrd", c, rig))
     names = [f.name for f in files] + ["report.md", "report.html", "summary.json"]
-    blocks = report_blocks(c, images, title, names)
+    blocks = report_blocks(c, images, title, names, extra)
     for name, text in (("report.md", to_markdown(blocks, folder)), ("report.html", to_html(blocks, title))):
         path = folder / name
         try:

@@ -265,7 +265,29 @@ DEFINITIONS = (
 )
 
 
-def report_blocks(c: Comparison, images: Sequence[Image], title: str, files: Sequence[str]) -> list[Block]:
+def hysteresis_blocks(table: Any, marker: str, images: Sequence[Image]) -> list[Block]:
+    """The hysteresis section: every point measured from two sides, and the loops."""
+    rows = []
+    for _, r in table.iterrows():
+        rows.append((str(r["point"]), str(r["kind"]), str(r["from_a"]), str(r["from_b"]),
+                     fmt(r[f"{marker}_d_mm"]), fmt(r[f"{marker}_dx_mm"], signed=True),
+                     fmt(r[f"{marker}_dy_mm"], signed=True), fmt(r[f"{marker}_dz_mm"], signed=True),
+                     fmt(r[f"{marker}_dtilt_deg"], signed=True)))
+    d = table[f"{marker}_d_mm"].to_numpy(float) if len(table) else []
+    text = ("The same point measured coming from two sides (a hysteresis sweep): from rest, "
+            "coming down from full power (unloading), or from another configuration with the "
+            "springs held on. The difference is b - a of the median poses.")
+    if len(d):
+        text += (f" For the end effector `{marker}` it is {float(max(d)):.2f} mm at most and "
+                 f"{float((sum(v * v for v in d) / len(d)) ** 0.5):.2f} mm RMS over {len(d)} pair(s): "
+                 "the paper's remark that the body's folds make the reached position vary, as a number.")
+    return [Heading("Hysteresis"), Paragraph(text),
+            Table(("point", "kind", "from a", "from b", "distance mm", "dx mm", "dy mm", "dz mm",
+                   "dtilt deg"), tuple(rows)), *images]
+
+
+def report_blocks(c: Comparison, images: Sequence[Image], title: str, files: Sequence[str],
+                  extra: Sequence[Block] = ()) -> list[Block]:
     m, p = c.measured, c.predicted
     facts = [
         f"measured: `{m.source}` ({m.description}, {len(m.predicted_configs())} configurations)",
@@ -300,6 +322,7 @@ def report_blocks(c: Comparison, images: Sequence[Image], title: str, files: Seq
     blocks += [Heading("Errors"), _errors_table(c), Heading("Workspace"), _workspace_table(c)]
     blocks += [Heading("Plots"), *images]
     blocks += _model_blocks(p.meta)
+    blocks += list(extra)
     blocks += [Heading("Per configuration"), _per_config_table(c)]
     blocks += [Heading("Definitions"), Bullets(DEFINITIONS)]
     blocks += [Heading("Files"), Files(tuple(files))]

@@ -301,3 +301,39 @@ def error_bars(comparison: Comparison, stem: Path, *, formats: Sequence[str] = (
         axes[-1].set_xticks(x, codes, rotation=90, fontsize=LABEL_PT)
         axes[-1].set_xlim(-0.7, len(codes) - 0.3)
     return Figures(_save(fig, stem, formats, dpi))
+
+
+def hysteresis_loops(loops: object, marker: str, stem: Path, *, formats: Sequence[str] = ("png",),
+                     dpi: float = DPI) -> Figures:
+    """Per spring heated alone: ``marker``'s distance from the rest pose (mm) and tilt (deg)
+    against the duty, loading (from rest) and unloading (coming down from full power)."""
+    import pandas as pd
+
+    t = loops if isinstance(loops, pd.DataFrame) else pd.DataFrame(loops)
+    springs = list(dict.fromkeys(t["spring"]))
+    cols = min(3, len(springs))
+    rows = -(-len(springs) // cols)
+    rest = t[t["duty"] == t["duty"].min()]  # the lowest level from rest stands in when rest is absent
+    with mpl.rc_context({"font.size": FONT_PT}):
+        fig = Figure(figsize=(4.2 * cols, 3.2 * rows + 0.6), layout="constrained")
+        axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+        for ax, sp in zip(axes, springs, strict=False):
+            g = t[t["spring"] == sp]
+            base = g[(g["branch"] == "loading")].sort_values("duty")
+            origin = base.iloc[0] if len(base) else rest.iloc[0]
+            for branch, style in (("loading", dict(color=MEASURED_COLOR, marker="o")),
+                                  ("unloading", dict(color=PREDICTED_COLOR, marker="s", linestyle="--"))):
+                b = g[g["branch"] == branch].sort_values("duty")
+                if branch == "unloading" and len(base):
+                    b = pd.concat([base[base["duty"] == base["duty"].max()], b])  # the loop's top
+                d = np.linalg.norm(b[[f"{marker}_{a}_mm" for a in "xyz"]].to_numpy(float)
+                                   - origin[[f"{marker}_{a}_mm" for a in "xyz"]].to_numpy(float), axis=1)
+                ax.plot(100 * b["duty"].to_numpy(float), d, label=branch, **style)
+            ax.set_title(f"spring {sp}")
+            ax.set_xlabel("duty (%)")
+            ax.set_ylabel(f"{marker}: distance from the lowest level (mm)")
+            ax.grid(True, linewidth=0.4, alpha=0.5)
+            ax.legend(fontsize=LABEL_PT)
+        for ax in axes[len(springs):]:
+            ax.set_visible(False)
+    return Figures(_save(fig, stem, formats, dpi))
