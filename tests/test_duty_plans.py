@@ -144,3 +144,21 @@ def test_the_report_has_a_hysteresis_section_and_the_loops(tmp_path, sim_rig):
     assert "## Hysteresis" in text and "| A/0@1A=50 | unloading | rest | A/0 |" in text
     assert (tmp_path / "report" / "hysteresis_loops.png").stat().st_size > 10_000
     assert tmp_path / "report" / "hysteresis.csv" in report.files
+
+
+def test_campaign_plan_flags_and_their_mistakes(capsys):
+    from ruanvision.cli import main
+
+    assert main(["campaign", "--plan", "duty", "--duty-levels", "50,100", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "A/0@1A=50" in out and "0/CA@2A=50+2C=50" in out and "37 step(s)" in out
+    assert main(["campaign", "--plan", "hysteresis", "--dry-run", "--rig", "ruan-3seg-sim"]) == 0
+    out = capsys.readouterr().out
+    assert "held" in out and "3A 3B 3C have no PWM pin" in out
+    with pytest.raises(SystemExit) as exc:
+        main(["campaign", "--duty-levels", "50"])
+    assert exc.value.code == 2 and "--duty-levels needs --plan duty" in capsys.readouterr().err
+    assert main(["campaign", "--plan", "duty", "--duty-levels", "50,x", "--dry-run"]) == 2
+    assert "--duty-levels: '50,x'" in capsys.readouterr().err
+    assert main(["campaign", "--plan", "duty", "--duty-levels", "150", "--dry-run"]) == 2
+    assert "percentages 0-100, got 150" in capsys.readouterr().err

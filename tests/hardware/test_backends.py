@@ -114,6 +114,18 @@ def test_duty_is_set_and_reported(backend: Backend) -> None:
         backend.client(duty=(1.0,) * 6 + (0.5,))
 
 
+def test_set_duty_by_spring_name_changes_a_spring_that_is_on(backend: Backend) -> None:
+    with backend.client() as d:
+        d.set_springs(cfg("A/0"))
+        d.set_duty({"1A": 0.5, "2B": 0.25})
+        st = d.status()
+        assert st.on_mask == 1 and st.duty[:6] == (128 / 255, 1.0, 1.0, 1.0, 64 / 255, 1.0)
+        with pytest.raises(ConfigurationError, match="'3A'"):
+            d.set_duty({"3A": 0.5})
+        with pytest.raises(ConfigurationError, match="must be 0-1"):
+            d.set_duty({"1A": 1.5})
+
+
 # -- retries ----------------------------------------------------------------------
 
 def test_corrupted_commands_are_resent(backend: Backend) -> None:
