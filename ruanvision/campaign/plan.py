@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ..configs import Configuration, all_configurations
+from ..configs import Configuration, all_configurations, spring_names
 from ..errors import CampaignError
 from ..settings import CampaignSettings
 
@@ -314,9 +314,8 @@ class Plan:
 
     def check_pwm(self, pwm_mask: int) -> None:
         """Refuse a plan that heats a spring below full power on a pin without PWM."""
-        names = [f"{k + 1}{'ABC'[j]}" for k in range(len(self.steps[0].config.states) if self.steps else 0)
-                 for j in range(3)]
         for st in self.steps:
+            names = spring_names(st.config.n_segments)
             for sp, d in st.duty.items():
                 if 0.0 < d < 1.0 and not pwm_mask >> names.index(sp) & 1:
                     raise CampaignError(f"step {st.index} ({st.point}) heats spring {sp} at "
@@ -444,7 +443,7 @@ def _levels(levels_pct: Sequence[float]) -> tuple[float, ...]:
 
 
 def _pwm_springs(n_segments: int, pwm_mask: int) -> tuple[set[str], list[str]]:
-    names = [f"{k + 1}{'ABC'[j]}" for k in range(n_segments) for j in range(3)]
+    names = spring_names(n_segments)
     pwm = {sp for i, sp in enumerate(names) if pwm_mask >> i & 1}
     return pwm, [sp for sp in names if sp not in pwm]
 
