@@ -142,9 +142,9 @@ def run_reach_go(args: argparse.Namespace) -> int:
     rig = model.rig
     folder = args.out
     if folder is None:
-        from ..campaign.session import default_folder
+        from datetime import datetime
 
-        folder = default_folder(rig).with_name("reach-" + default_folder(rig).name.split("-", 2)[-1])
+        folder = Path("recordings") / f"reach-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
     capture = {k: device_spec(v) for k, v in
                parse_assignments(args.camera_device, "--camera-device").items()}
     hardware = devices.open_campaign_hardware(rig, port=args.port or rig.driver.port,
