@@ -124,3 +124,18 @@ def test_model_commands_fit_show_and_predict(duty_run, tmp_path, capsys):
     bad.write_text("{}")
     assert main(["model", "show", str(bad)]) == 2
     assert "not a ruanvision-model/1 file" in capsys.readouterr().err
+
+
+def test_reach_go_on_the_command_line(duty_run, tmp_path, capsys):
+    folder, _ = duty_run
+    out = tmp_path / "model.json"
+    assert main(["model", "fit", str(folder), "--out", str(out), "--folds", "0"]) == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["reach", "1", "2", "150", "--go"])
+    assert exc.value.code == 2 and "--go needs --model" in capsys.readouterr().err
+    # Outside the measured workspace: said so, nothing driven, springs off, exit 1.
+    assert main(["reach", "60", "0", "120", "--go", "--model", str(out), "--out", str(tmp_path / "r")]) == 1
+    said = capsys.readouterr().out
+    assert "not reached: the target is outside the workspace" in said and "springs off" in said
+    assert read_journal(tmp_path / "r" / "journal.jsonl").steps == []
