@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "workspace", help="settle every configuration and tabulate the ranges",
         description="Settle all 7**n configurations of the simulated robot (returning to rest "
                     "between them) and print, per marker, segment end and tip, the range of "
-                    "x, y, z and tilt. On a two-segment rig also compares with the paper.")
+                    "x, y, z and tilt. On a two-segment rig also compares with the paper's measured "
+                    "workspace, each figure's distance from the paper's in per cent.")
     add_rig_argument(w)
     w.add_argument("--json", action="store_true", help="print the ranges as JSON")
     w.add_argument("--csv", metavar="PATH", help="also write every configuration's poses")
@@ -47,6 +48,10 @@ def run_workspace(args: argparse.Namespace) -> int:
         print("\nagainst the paper's measured workspace:")
         for key, value in paper_comparison(ws).items():
             paper = PAPER_WORKSPACE[key]
-            shown = f"{paper[0]:g} to {paper[1]:g}" if isinstance(paper, tuple) else f"{paper:g}"
-            print(f"  {key:24s} {value:8.1f}   paper {shown}")
+            if isinstance(paper, tuple):
+                inside = "inside" if paper[0] <= value <= paper[1] else "outside"
+                print(f"  {key:24s} {value:8.1f}   paper {paper[0]:g} to {paper[1]:g}  ({inside})")
+            else:
+                print(f"  {key:24s} {value:8.1f}   paper {paper:<4g}  "
+                      f"{100 * (value - paper) / abs(paper):+5.1f} %")
     return 0
