@@ -1,11 +1,11 @@
 """Tune the simulated robot's spring tables to the paper's measured workspace.
 
     python benchmarks/tune_sim.py [--rig calibration/ruan-sim.toml] [--max-nfev 60]
-        [--start JSON] [--stage 1|2|both]
+        [--start JSON] [--stage 1|2|both] [--soft 0.2] [--pair-gains]
 
-Fits, per spring of both segments, the bend, the bending-direction offset, the
-shortening, per pair of springs the pair gain, and per segment the bend's taper,
-by least squares, so that the
+Fits, per spring of both segments, the bend, the bending-direction offset and the
+shortening, per segment the bend's taper (and with --pair-gains each pair's
+gain), by least squares, so that the
 49-configuration sweep matches the paper's figures
 (ruanvision.sim.workspace.PAPER_WORKSPACE) within 5 % each; then prints the
 fitted tables (to paste into ruanvision/sim/robot.py and the rig's [sim]), the
@@ -20,8 +20,10 @@ tables move; the fit works on soft extremes (log-sum-exp, a few tenths of a mm
 wide) so that the least squares sees a gradient from every configuration near the
 extreme, and a last run with --soft 0 fits the hard ones from there (a soft
 extreme over the seven near-equal poses of segment 1 that segment 2 leaves it
-with lies a few tenths beyond the hard one). Stage 1 fits segment 1's tables to segment 1's figures, stage 2 segment
-2's to the tip's (segment 1 moves the tip too, but the tip barely moves segment 1).
+with lies a few tenths beyond the hard one). Stage 1 fits segment 1's tables to
+segment 1's figures, stage 2 segment 2's to the tip's (segment 1 moves the tip
+too, but the tip barely moves segment 1). The defaults came from stage 1 then 2,
+each soft then hard.
 """
 
 from __future__ import annotations
@@ -90,8 +92,9 @@ def main() -> None:
     ap.add_argument("--max-nfev", type=int, default=60, help="per stage")
     ap.add_argument("--start", help="the 26 numbers a previous run printed, as JSON")
     ap.add_argument("--stage", choices=["1", "2", "both"], default="both")
-    ap.add_argument("--fixed-pairs", action="store_true",
-                    help="keep every pair gain as --start has it (a PCC model has one for all pairs)")
+    ap.add_argument("--pair-gains", action="store_true",
+                    help="fit each pair's gain too (by default they stay as the start has them: "
+                         "the defaults need none, and a PCC model has one gain for every pair)")
     ap.add_argument("--soft", type=float, default=0.2,
                     help="width of the soft extremes (mm, deg); 0 fits the hard ones")
     args = ap.parse_args()
@@ -127,7 +130,7 @@ def main() -> None:
               "both": [(slice(0, 13), SEG1), (slice(13, 26), TIP)]}[args.stage]
     for block, keys in stages:
         part = np.arange(26)[block]
-        if args.fixed_pairs:
+        if not args.pair_gains:
             part = part[(part % 13 < 9) | (part % 13 > 11)]
 
         def residuals(p: np.ndarray, part: np.ndarray = part, keys: list[str] = keys) -> np.ndarray:

@@ -252,7 +252,10 @@ def _check_spring_rows(top: TableReader, table: str, section: object, keys: tupl
 
 
 def _check_sim(top: TableReader, sim: SimSettings, robot: RobotSpec) -> None:
-    _check_spring_rows(top, "sim", sim, ("spring_bend_deg", "spring_shortening_mm"), robot)
+    _check_spring_rows(top, "sim", sim, ("spring_bend_deg", "spring_shortening_mm",
+                                         "spring_direction_offset_deg", "spring_pair_gain"), robot)
+    if sim.bend_taper is not None and len(sim.bend_taper) != robot.n_segments:
+        top.fail("sim.bend_taper", f"expected {robot.n_segments} numbers (one per segment)")
     if math.fsum(v * v for v in sim.render.light_dir) < 1e-12:
         top.fail("sim.render.light_dir", "must not be the zero vector")
 

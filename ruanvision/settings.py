@@ -65,8 +65,21 @@ class SimSettings:
         None, "bend of a free, unloaded segment from each fully contracted spring", minimum=0.0)
     spring_shortening_mm: tuple[tuple[float, ...], ...] | None = setting(
         None, "axial shortening of the segment from each fully contracted spring", minimum=0.0)
+    spring_direction_offset_deg: tuple[tuple[float, ...], ...] | None = setting(
+        None, "turn of each spring's bending direction from its angle in [robot], about +z (a "
+              "spring that does not sit, or pull, exactly where it should)",
+        minimum=-60.0, maximum=60.0)
     pair_gain: float = setting(
-        1.0, "bend of two springs together relative to the vector sum of each alone", positive=True)
+        1.0, "bend of two springs together relative to the vector sum of each alone (a factor "
+             "on every spring_pair_gain)", positive=True)
+    spring_pair_gain: tuple[tuple[float, ...], ...] | None = setting(
+        None, "bend of each pair of springs relative to their vector sum: one row per segment "
+              "of [AB, BC, CA] (the body folds differently between each pair)", positive=True)
+    bend_taper: tuple[float, ...] | None = setting(
+        None, "how each segment's spring bend spreads along it, one number per segment: 0 "
+              "uniform (PCC); t puts 1+t times the mean curvature at the segment's base and "
+              "1-t at its end, the total bend unchanged (the body creases unevenly, the "
+              "paper's 'folds')", minimum=-1.0, maximum=1.0)
     bending_stiffness_nmm2: float = setting(
         7.4e4, "bending stiffness EI of the silicone body", positive=True)
     weight_n_per_mm: float = setting(

@@ -189,6 +189,10 @@ def rig_with_sim(rig, **sim_changes):
 
 
 def pure_pcc_rig(rig, **sim_changes):
-    """The simulated rig without gravity, scatter or play: the robot then obeys PCC exactly."""
-    return rig_with_sim(rig, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_strength=0.0,
-                        scatter_bend_deg=0.0, hysteresis_bend_deg=0.0, **sim_changes)
+    """The simulated rig without gravity, scatter or play, its springs bending straight toward
+    themselves, every pair by one gain, each segment uniformly: the robot then obeys PCC exactly."""
+    n = rig.robot.n_segments
+    pcc = {"weight_n_per_mm": 0.0, "tip_load_n": 0.0, "scatter_strength": 0.0, "scatter_bend_deg": 0.0,
+           "hysteresis_bend_deg": 0.0, "spring_direction_offset_deg": ((0.0,) * 3,) * n,
+           "spring_pair_gain": ((1.0,) * 3,) * n, "bend_taper": (0.0,) * n}
+    return rig_with_sim(rig, **{**pcc, **sim_changes})

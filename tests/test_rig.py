@@ -82,6 +82,13 @@ CASES = [
      "sim.render.noise_std", "expected a number"),
     ("sim rows", "baudrate = 115200", "baudrate = 115200\n[sim]\nspring_bend_deg = [[1.0, 2.0, 3.0]]",
      "sim.spring_bend_deg", "2 rows"),
+    ("sim pair rows", "baudrate = 115200",
+     "baudrate = 115200\n[sim]\nspring_pair_gain = [[1.0, 1.0], [1.0, 1.0]]", "sim.spring_pair_gain",
+     "2 rows"),
+    ("sim taper count", "baudrate = 115200", "baudrate = 115200\n[sim]\nbend_taper = [0.1, 0.2, 0.3]",
+     "sim.bend_taper", "expected 2 numbers"),
+    ("sim taper range", "baudrate = 115200", "baudrate = 115200\n[sim]\nbend_taper = [0.1, 1.5]",
+     "sim.bend_taper", "at most 1"),
 ]
 
 

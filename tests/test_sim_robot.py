@@ -9,7 +9,11 @@ from ruanvision.configs import Configuration
 from ruanvision.errors import UnsafeConfigurationError
 from ruanvision.geometry.pcc import PccRobot, fit_arcs, tilt_deg
 from ruanvision.sim.robot import SimRobot
-from ruanvision.sim.workspace import paper_comparison, sweep
+from ruanvision.sim.workspace import PAPER_WORKSPACE, paper_comparison, sweep
+
+# Springs that bend straight toward themselves, pairs that add as vectors, uniform bends.
+UNIFORM = {"spring_direction_offset_deg": ((0.0,) * 3,) * 2, "spring_pair_gain": ((1.0,) * 3,) * 2,
+           "bend_taper": (0.0, 0.0)}
 
 
 @pytest.fixture(scope="module")
@@ -24,21 +28,15 @@ def test_rest_pose_hangs_straight(sim_rig):
     np.testing.assert_allclose(shape.tip_mm, [0, 0, 160], atol=0.6)
 
 
-def test_workspace_reproduces_the_paper_within_15_percent(paper):
-    x_range = paper["tip_x_max_mm"] - paper["tip_x_min_mm"]
-    y_range = paper["tip_y_max_mm"] - paper["tip_y_min_mm"]
-    assert x_range == pytest.approx(95.0, rel=0.15)
-    assert y_range == pytest.approx(70.0, rel=0.15)
-    # each extreme within 15 % of its axis' range of the paper's value
-    assert paper["tip_x_min_mm"] == pytest.approx(-40.0, abs=0.15 * 95)
-    assert paper["tip_x_max_mm"] == pytest.approx(55.0, abs=0.15 * 95)
-    assert paper["tip_y_min_mm"] == pytest.approx(-30.0, abs=0.15 * 70)
-    assert paper["tip_y_max_mm"] == pytest.approx(40.0, abs=0.15 * 70)
-    assert paper["tip_rest_z_mm"] == pytest.approx(160.0, rel=0.15)
-    assert 25.0 <= paper["tip_rise_mm"] <= 45.0
-    assert paper["seg1_tilt_max_deg"] == pytest.approx(20.0, rel=0.15)
-    assert paper["seg2_rel_tilt_max_deg"] == pytest.approx(35.0, rel=0.15)
-    assert paper["seg1_rise_mm"] == pytest.approx(7.0, rel=0.3)
+def test_workspace_reproduces_the_paper_within_5_percent(paper):
+    """Issue 15: every extreme `ruanvision sim workspace` compares with the paper within 5 %."""
+    for key, value in PAPER_WORKSPACE.items():
+        if isinstance(value, tuple):
+            assert value[0] <= paper[key] <= value[1], key
+        else:
+            assert paper[key] == pytest.approx(value, rel=0.05), key
+    assert paper["tip_x_max_mm"] - paper["tip_x_min_mm"] == pytest.approx(95.0, rel=0.05)
+    assert paper["tip_y_max_mm"] - paper["tip_y_min_mm"] == pytest.approx(70.0, rel=0.05)
 
 
 def test_equal_springs_without_shortening_are_not_the_real_robot(sim_rig):
@@ -46,7 +44,7 @@ def test_equal_springs_without_shortening_are_not_the_real_robot(sim_rig):
     # Equal springs strong enough for the paper's ~95 mm of x travel:
     equal = dataclasses.replace(sim_rig.sim, spring_bend_deg=((15.0,) * 3, (32.0,) * 3),
                                 spring_shortening_mm=((0.0,) * 3, (0.0,) * 3), weight_n_per_mm=0.0,
-                                tip_load_n=0.0)
+                                tip_load_n=0.0, **UNIFORM)
     fig = paper_comparison(sweep(sim_rig, SimRobot(sim_rig, equal)))
     assert fig["tip_x_max_mm"] - fig["tip_x_min_mm"] == pytest.approx(95.0, rel=0.15)
     assert fig["tip_y_max_mm"] - fig["tip_y_min_mm"] > 1.25 * 70.0
@@ -66,7 +64,7 @@ def test_gravity_departs_from_pcc_but_not_by_much(sim_rig):
     fit = fit_arcs(pcc, shape.marker_positions_mm, shape.marker_axes)
     assert 0.01 < fit.residual_mm < 2.0 or fit.axis_residual_deg > 0.05
     flat = dataclasses.replace(sim_rig.sim, weight_n_per_mm=0.0, tip_load_n=0.0, scatter_bend_deg=0.0,
-                               scatter_strength=0.0, hysteresis_bend_deg=0.0)
+                               scatter_strength=0.0, hysteresis_bend_deg=0.0, bend_taper=(0.0, 0.0))
     shape = SimRobot(sim_rig, flat).settled_shape("A/AB")
     fit = fit_arcs(pcc, shape.marker_positions_mm, shape.marker_axes)
     assert fit.residual_mm < 1e-6  # without gravity the sim is exactly PCC

@@ -6,9 +6,11 @@ Physics, kept simple but not pure PCC (so that fitting PCC to it is a real test)
   ``cool_tau_s`` off); its contraction follows the temperature through the SMA's
   own transformation hysteresis (it contracts late when heating, relaxes late
   when cooling).
-- A contracted spring bends its segment toward the spring's side (a curvature
-  that is uniform along the segment) and shortens it; springs differ in
-  strength, as on the real robot.
+- A contracted spring bends its segment toward the spring's side and shortens
+  it; springs differ in strength and direction, as on the real robot, and two
+  together bend by their own gain on the vector sum. The curvature is uniform
+  along the segment, or tapered (``bend_taper``: more of the bend near the
+  base, as where the body creases).
 - Gravity: the weight of the body below each point bends the body back toward
   the vertical, in proportion to its lever arm (so curvature is no longer
   uniform, and the upper segment carries the load of the lower ones).
@@ -35,18 +37,35 @@ from ..settings import SimSettings
 
 #: Built-in spring tables (rows: segments base first; columns: springs A, B, C),
 #: tuned (benchmarks/tune_sim.py) so the 49-configuration workspace of the
-#: two-segment rig matches the paper's measured one. Unequal on purpose.
-#: The third row (not in the paper's campaign) is a plausible third segment.
+#: two-segment rig matches the paper's measured one (every figure within 1.5 %).
+#: Unequal on purpose: the paper explains its asymmetric workspace by springs of
+#: unequal force. The third row (not in the paper's campaign) is a plausible
+#: third segment.
 DEFAULT_SPRING_BEND_DEG: tuple[tuple[float, float, float], ...] = (
-    (18.0, 20.5, 6.2),
-    (39.1, 40.7, 39.6),
+    (14.1, 21.79, 4.51),
+    (36.11, 32.28, 33.78),
     (37.0, 41.5, 35.0),
 )
 DEFAULT_SPRING_SHORTENING_MM: tuple[tuple[float, float, float], ...] = (
-    (3.11, 2.88, 3.06),
-    (7.35, 10.79, 8.41),
+    (0.47, 5.1, 0.73),
+    (0.0, 10.12, 7.85),
     (8.0, 9.0, 7.5),
 )
+#: Turn of each spring's bending direction from where [robot] puts it (deg).
+DEFAULT_SPRING_DIRECTION_OFFSET_DEG: tuple[tuple[float, float, float], ...] = (
+    (-2.38, 6.28, 11.46),
+    (-39.65, -14.05, -31.95),
+    (0.0, 0.0, 0.0),
+)
+#: Gain of each pair (AB, BC, CA) of each segment on its springs' vector sum (the tuning
+#: needs none: the pairs add as vectors, as the PCC model has them).
+DEFAULT_SPRING_PAIR_GAIN: tuple[tuple[float, float, float], ...] = (
+    (1.0, 1.0, 1.0),
+    (1.0, 1.0, 1.0),
+    (1.0, 1.0, 1.0),
+)
+#: Taper of each segment's spring bend (0: uniform; segment 2 bends mostly near its base).
+DEFAULT_BEND_TAPER: tuple[float, ...] = (-0.12, 0.9, 0.0)
 
 ELEMENTS_PER_SEGMENT = 16
 # Normalised temperature u (0 ambient, 1 steady on) at which the SMA transforms:
@@ -95,12 +114,13 @@ class Shape:
                 np.einsum("nij,njk->nik", R, rot))
 
     def base_arcs(self, n_segments: int) -> F64:
-        """(n, 3) [kappa 1/mm, phi rad, s mm] of each segment at its base element.
+        """(n, 3) [kappa 1/mm, phi rad, s mm] of each segment: its elements' mean bend.
 
-        Exactly the segment's PCC arc when gravity is off (the spring bend is uniform).
+        Exactly the segment's PCC arc when gravity is off and the bend is not tapered
+        (then every element has the same bend); the mean keeps the total bend.
         """
         per = len(self.elem_len) // n_segments
-        b = self.elem_bend[::per][:n_segments]
+        b = self.elem_bend[:per * n_segments].reshape(n_segments, per, 2).mean(axis=1)
         return np.column_stack([np.hypot(b[:, 0], b[:, 1]), np.arctan2(b[:, 1], b[:, 0]),
                                 self.segment_lengths_mm])
 
@@ -139,9 +159,14 @@ class SimRobot:
         self.rest_mm = np.asarray(robot.segment_lengths_mm, dtype=np.float64)
         self.bend_rad = np.radians(_table(s.spring_bend_deg, DEFAULT_SPRING_BEND_DEG, n))
         self.shortening_mm = _table(s.spring_shortening_mm, DEFAULT_SPRING_SHORTENING_MM, n)
-        angles = np.radians([[robot.spring_angle_deg(k + 1, j) for j in range(3)]
+        self.pair_gain = s.pair_gain * _table(s.spring_pair_gain, DEFAULT_SPRING_PAIR_GAIN, n)
+        offsets = _table(s.spring_direction_offset_deg, DEFAULT_SPRING_DIRECTION_OFFSET_DEG, n)
+        angles = np.radians([[robot.spring_angle_deg(k + 1, j) + offsets[k, j] for j in range(3)]
                              for k in range(n)])
         self.spring_dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (n, 3, 2)
+        self.taper = np.asarray(s.bend_taper if s.bend_taper is not None else
+                                [DEFAULT_BEND_TAPER[min(k, len(DEFAULT_BEND_TAPER) - 1)]
+                                 for k in range(n)], dtype=np.float64)
         self._rng = np.random.default_rng(s.seed if seed is None else seed)
         self._lock = threading.Lock()
         # Per spring: normalised temperature u, contraction x, at time self._t.
@@ -235,8 +260,9 @@ class SimRobot:
         eff = x * self._strength  # (n, 3)
         bend = np.einsum("kj,kjd->kd", eff * self.bend_rad, self.spring_dirs)
         bend /= self.rest_mm[:, None]
-        overlap = np.clip(eff.sum(axis=1) - eff.max(axis=1), 0.0, 1.0)
-        bend *= (1.0 + (s.pair_gain - 1.0) * overlap)[:, None]
+        # Each pair's share is its weaker spring (a segment never has all three on).
+        pairs = np.clip(np.minimum(eff, np.roll(eff, -1, axis=1)), 0.0, 1.0)  # (n, 3): AB, BC, CA
+        bend *= np.clip(1.0 + ((self.pair_gain - 1.0) * pairs).sum(axis=1), 0.0, None)[:, None]
         bend += self._scatter
         lengths = self.rest_mm - (eff * self.shortening_mm).sum(axis=1)
         # Hysteresis: a vector play operator on each segment's bend.
@@ -249,7 +275,8 @@ class SimRobot:
 
     def _shape_from(self, x: F64) -> Shape:
         bend, lengths = self._segment_bends(x)
-        return solve_shape(bend, lengths, self.rest_mm, self.settings, self._marker_mat)
+        return solve_shape(bend, lengths, self.rest_mm, self.settings, self._marker_mat,
+                           taper=self.taper)
 
     # -- the workspace ------------------------------------------------------
     def workspace(self, configs: Iterable[Configuration] | None = None,
@@ -266,20 +293,25 @@ class SimRobot:
 
 def solve_shape(bend: F64, lengths: F64, rest_mm: F64, settings: SimSettings,
                 marker_mat: F64, elements: int = ELEMENTS_PER_SEGMENT,
-                iterations: int = 40) -> Shape:
+                iterations: int = 40, taper: F64 | None = None) -> Shape:
     """Statics of the hanging body: spring bend plus gravity, by damped fixed point.
 
-    bend: (n, 2) 1/mm per segment (in its base frame), lengths: (n,) actual mm.
+    bend: (n, 2) 1/mm per segment (in its base frame), the mean over the segment;
+    lengths: (n,) actual mm; taper: (n,) the spring curvature runs linearly from
+    1 + taper times the mean at the segment's base to 1 - taper at its end.
     """
     n = len(lengths)
     E = n * elements
     seg = np.repeat(np.arange(n), elements)
     ds = np.repeat(lengths / elements, elements)
     mat = np.concatenate([[0.0], np.cumsum(np.repeat(rest_mm / elements, elements))])
-    # The spring bend is uniform in each segment and fixed in its (torsion-free) frames.
+    # The spring bend is fixed in each segment's (torsion-free) frames; its profile
+    # along the segment averages to 1, so the segment's total bend is the same.
+    t = (np.tile(np.arange(elements), n) + 0.5) / elements
+    profile = 1.0 + (np.zeros(n) if taper is None else np.asarray(taper))[seg] * (1.0 - 2.0 * t)
     spring_w = np.zeros((E, 3))
-    spring_w[:, 0] = -bend[seg, 1]
-    spring_w[:, 1] = bend[seg, 0]
+    spring_w[:, 0] = -bend[seg, 1] * profile
+    spring_w[:, 1] = bend[seg, 0] * profile
     w = settings.weight_n_per_mm * ds  # (E,) weight of each element, N
     ei = settings.bending_stiffness_nmm2
     omega = spring_w.copy()
