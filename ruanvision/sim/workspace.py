@@ -19,7 +19,7 @@ from .robot import Shape, SimRobot
 #: The paper's measured two-segment workspace (design.md): tip x and y ranges,
 #: rest height and rise; first segment's end ranges, rise and tilt; the second
 #: segment's tilt relative to the first at rest.
-PAPER_WORKSPACE = {
+PAPER_WORKSPACE: dict[str, float | tuple[float, float]] = {
     "tip_x_min_mm": -40.0, "tip_x_max_mm": 55.0,
     "tip_y_min_mm": -30.0, "tip_y_max_mm": 40.0,
     "tip_rest_z_mm": 160.0, "tip_rise_mm": (25.0, 45.0),
