@@ -84,12 +84,14 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
     H = len(combos)
     centres = np.full((C, H, 2), np.nan)
     lengths = np.full((C, H), np.nan)
+    cut = np.zeros((C, H), dtype=bool)
     for h, picks in enumerate(combos):
         for c, p in enumerate(picks):
             if p is not None:
                 d = candidates[c][p]
                 centres[c, h] = d.centre_px
                 lengths[c, h] = d.length_px
+                cut[c, h] = d.cut_out
     pos, _ = triangulate(cameras, centres)
     score = np.zeros(H)
     epi_ok = np.ones(H, dtype=bool)
@@ -100,11 +102,16 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
             continue
         proj = cam.project(pos[seen])
         err = np.linalg.norm(proj - centres[c, seen], axis=1)
-        tol = _EPIPOLAR_PX + _EPIPOLAR_FRACTION * lengths[c, seen]
+        # A band cut out of a blob it made with clutter may have lost an end:
+        # its centre may be off by a quarter of its length, and it may look shorter.
+        frac = np.where(cut[c, seen], _EPIPOLAR_FRACTION + 0.25, _EPIPOLAR_FRACTION)
+        tol = _EPIPOLAR_PX + frac * lengths[c, seen]
         depth = cam.to_camera(pos[seen])[:, 2]
         expected = 2.0 * model.radius_mm * float(cam.K[0, 0]) / np.maximum(depth, 1e-6)
         ratio = np.log(np.maximum(lengths[c, seen], 1e-6) / np.maximum(expected, 1e-6)) / math.log(
             _SIZE_RATIO)
+        # (shorter by up to half for a cut-out band: ratio's log scale stretched below 1)
+        ratio = np.where(cut[c, seen] & (ratio < 0), ratio * math.log(_SIZE_RATIO) / math.log(2.0), ratio)
         e_ok = np.isfinite(err) & (err <= tol) & (depth > 0)
         s_ok = np.isfinite(ratio) & (np.abs(ratio) <= 1.0)
         epi_ok[seen] &= e_ok

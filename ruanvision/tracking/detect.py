@@ -74,6 +74,9 @@ class BandDetection:
     # (N,) 0-1: how sharply each point's edge steps against the band's typical
     # step (1 where as sharp or sharper): the fit weighs points by its square.
     edge_step: np.ndarray | None = field(default=None, repr=False)
+    # Cut out along the body from a blob it made with clutter of its colour:
+    # its ends (and so its centre and length) are less sure than a free band's.
+    cut_out: bool = False
 
     def with_marker(self, marker: str) -> BandDetection:
         return dataclasses.replace(self, marker=marker)
@@ -854,7 +857,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
             # a few more, largest first.
             for cand in cands[: len(group.markers) + settings.max_extra_blobs]:
                 try:
-                    found.append(_measure(image, cand, group, settings, base_px, camera.name, frame))
+                    d = _measure(image, cand, group, settings, base_px, camera.name, frame)
+                    found.append(_cut_out(d) if roi == "on the body" else d)
                 except _Rejected as why:
                     rejected.append(str(why))
             if roi == "on the body":
@@ -890,6 +894,17 @@ def _band_sized(reach: Reach, cand: _Candidate) -> bool:
     x0, y0, x1, y1 = cand.box
     w, h = x1 - x0 + 1, y1 - y0 + 1
     return max(w, h) <= 1.3 * reach.max_length_px + 4 and math.hypot(w, h) >= 0.6 * reach.min_length_px
+
+
+def _cut_out(d: BandDetection) -> BandDetection:
+    """A band cut out of the blob it made with clutter of its colour behind it:
+    its silhouettes lie against that clutter (no edge to see), so only its
+    edges across the body and the body's silhouettes are kept."""
+    keep = d.edge_kind != SIDE
+    return dataclasses.replace(
+        d, cut_out=True, edge_points_px=d.edge_points_px[keep], edge_kind=d.edge_kind[keep],
+        edge_group=None if d.edge_group is None else d.edge_group[keep],
+        edge_step=None if d.edge_step is None else d.edge_step[keep])
 
 
 def _within(region: F64, cand: _Candidate) -> bool:

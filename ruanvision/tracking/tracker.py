@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +35,8 @@ _NAN3 = np.full(3, np.nan)
 # How far past the rig's diameter tolerance a fitted band's radius may be (mm):
 # what the fit itself may be off by.
 _RADIUS_SLACK_MM = 0.25
+# How far a band cut out of clutter of its colour may fit off the rig's radius (mm).
+_CUT_RADIUS_MM = 0.35
 
 
 def _num(v: float) -> float | None:
@@ -408,7 +410,8 @@ class Tracker:
                                 warm_start=n_warm == len(pending))
             retry = []
             for i, fit in zip(pending, fits, strict=True):
-                verdict = self._judge(i, fit)
+                cut = [self.cameras[c].name for c in use[i] if pick_of[i][c].cut_out]
+                verdict = self._judge(i, fit, cut)
                 if verdict and len(use[i]) > 2 and fit.view_rms_px:
                     worst = max(fit.view_rms_px, key=lambda v: fit.view_rms_px[v])
                     use[i] = [c for c in use[i] if c != worst]
@@ -418,8 +421,9 @@ class Tracker:
             pending = retry
         return [out[i] for i in idx]
 
-    def _judge(self, i: int, fit: BandFit) -> str:
-        """Why a fit cannot be trusted ("" when it can)."""
+    def _judge(self, i: int, fit: BandFit, cut: Sequence[str] = ()) -> str:
+        """Why a fit cannot be trusted ("" when it can). ``cut``: the cameras whose
+        band had to be cut out of a blob it made with clutter of its colour."""
         s = self.settings
         m = self.models[i]
         if not fit.success or not np.isfinite(fit.centre_mm).all():
@@ -436,6 +440,11 @@ class Tracker:
                 abs(fit.radius_mm - m.radius_mm) > s.diameter_tolerance_mm + _RADIUS_SLACK_MM:
             return (f"fitted band is {2 * fit.radius_mm:.2f} mm across, not about diameter_mm "
                     f"{2 * m.radius_mm:g} (tracker.diameter_tolerance_mm {s.diameter_tolerance_mm:g})")
+        # A band cut out of clutter of its colour has no silhouettes of its own:
+        # only one that still fits a band of about the rig's radius is trusted.
+        if cut and i not in self._held_index() and abs(fit.radius_mm - m.radius_mm) > _CUT_RADIUS_MM:
+            return (f"its band touches something of its colour in camera {', '.join(cut)} and cannot "
+                    f"be measured apart from it; clear the backdrop behind the robot")
         return ""
 
     def _held_index(self) -> set[int]:
