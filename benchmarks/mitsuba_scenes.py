@@ -561,8 +561,11 @@ def robot_meshes(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> dict[
         if b - a > 1e-6:
             P, R = bb.frames(_stations(a, b))
             body.append(swept_tube(P, R, build.body_radius_mm))
-    P, R = bb.frames(np.array([bb.length_mm]))
-    body.append(annulus(P[0], R[0], 0.0, build.body_radius_mm, 1.0))  # tip end
+    t = build.disc_thickness_mm
+    has_discs = t > 0 and build.disc_radius_mm > build.body_radius_mm
+    if not has_discs:  # else the tip disc closes it (a cap in its face would z-fight with it)
+        P, R = bb.frames(np.array([bb.length_mm]))
+        body.append(annulus(P[0], R[0], 0.0, build.body_radius_mm, 1.0))
     meshes["body"] = merge(body)
     for i, (_, a, b) in enumerate(spans):
         P, R = bb.frames(_stations(a, b))
@@ -572,9 +575,8 @@ def robot_meshes(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> dict[
             parts += [annulus(P[0], R[0], build.body_radius_mm, r, -1.0),
                       annulus(P[-1], R[-1], build.body_radius_mm, r, 1.0)]
         meshes[f"band_{i}"] = merge(parts)
-    t = build.disc_thickness_mm
     discs = []
-    if t > 0 and build.disc_radius_mm > 0:
+    if has_discs:
         ends = np.cumsum([s.length_mm for s in shape])
         for k, e in enumerate(ends):
             last = k == len(ends) - 1
