@@ -243,7 +243,7 @@ def main() -> None:
     ap.add_argument("--max-tilt", type=float, default=50.0, help="largest marker tilt, degrees")
     ap.add_argument("--mitsuba-cache", type=Path, default=Path.home() / ".cache" / "ruanvision-mitsuba",
                     help="where Mitsuba scenes are rendered once and kept")
-    ap.add_argument("--spp", type=int, default=16, help="Mitsuba samples per pixel")
+    ap.add_argument("--spp", type=int, default=12, help="Mitsuba samples per pixel")
     ap.add_argument("--worst", type=int, default=5, help="list the N worst markers per source")
     args = ap.parse_args()
     cv2.setNumThreads(1)
