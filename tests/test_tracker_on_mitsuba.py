@@ -13,10 +13,10 @@ from tests.tracking_helpers import REPO_ROOT, angle_deg
 
 pytest.importorskip("mitsuba")
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-import mitsuba_scenes as ms  # noqa: E402
+import mitsuba_scenes as ms
 
-from ruanvision.rig import load_rig  # noqa: E402
-from ruanvision.tracking import Tracker  # noqa: E402
+from ruanvision.rig import load_rig
+from ruanvision.tracking import Tracker
 
 
 def scenes(tmp_path_factory, preset: str, n: int):
