@@ -34,9 +34,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .campaign.folder import staged
 from .campaign.journal import JOURNAL_NAME, JournalContents, read_journal
 from .configs import Configuration, spring_names
-from .errors import DatasetError
+from .errors import CampaignError, DatasetError
 from .geometry.pcc import PccRobot, SegmentArc, direction_deg, fit_arcs, tilt_deg
 from .rig import Rig, parse_rig
 
@@ -195,7 +196,7 @@ def build_from_folder(folder: Path) -> Dataset:
         raise DatasetError(f"{folder}: no such campaign folder")
     try:
         contents = read_journal(path)
-    except Exception as exc:  # CampaignError: say it as a dataset problem
+    except CampaignError as exc:  # said as a dataset problem
         raise DatasetError(str(exc)) from exc
     if not contents.steps:
         raise DatasetError(f"{path}: no step has been measured yet")
@@ -209,29 +210,36 @@ def write(ds: Dataset, folder: Path, formats: Sequence[str] = ("csv",)) -> list[
         raise DatasetError(f"unknown dataset format {unknown[0]!r} (choose from {', '.join(FORMATS)})")
     out: list[Path] = []
     tables = {"dataset": ds.table, "matrix": ds.matrix, "failed": ds.failed}
-    for fmt in formats:
-        if fmt == "csv":
-            for stem, t in tables.items():
-                p = folder / f"{stem}.csv"
-                t.to_csv(p, index=False, float_format="%.9g")
-                out.append(p)
-        elif fmt == "parquet":
-            for stem, t in tables.items():
-                p = folder / f"{stem}.parquet"
+    # Each file is written beside the old one and swapped in whole (a failure leaves the old one).
+    try:
+        for fmt in formats:
+            if fmt == "csv":
+                for stem, t in tables.items():
+                    p = folder / f"{stem}.csv"
+                    with staged(p) as new:
+                        t.to_csv(new, index=False, float_format="%.9g")
+                    out.append(p)
+            elif fmt == "parquet":
+                for stem, t in tables.items():
+                    p = folder / f"{stem}.parquet"
+                    try:
+                        with staged(p) as new:
+                            t.to_parquet(new, index=False)
+                    except ImportError as exc:
+                        raise DatasetError("Parquet needs pyarrow: pip install pyarrow") from exc
+                    out.append(p)
+            elif fmt == "xlsx":
+                p = folder / "dataset.xlsx"
                 try:
-                    t.to_parquet(p, index=False)
+                    with staged(p) as new, pd.ExcelWriter(new, engine="openpyxl") as xl:
+                        for stem, t in tables.items():
+                            t.to_excel(xl, sheet_name=stem, index=False)
                 except ImportError as exc:
-                    raise DatasetError("Parquet needs pyarrow: pip install pyarrow") from exc
+                    raise DatasetError("spreadsheets need openpyxl: pip install 'ruanvision[excel]'") from exc
                 out.append(p)
-        elif fmt == "xlsx":
-            p = folder / "dataset.xlsx"
-            try:
-                with pd.ExcelWriter(p) as xl:
-                    for stem, t in tables.items():
-                        t.to_excel(xl, sheet_name=stem, index=False)
-            except ImportError as exc:
-                raise DatasetError("spreadsheets need openpyxl: pip install 'ruanvision[excel]'") from exc
-            out.append(p)
+    except OSError as exc:
+        raise DatasetError(f"{folder}: cannot write the dataset ({exc.strerror or exc}); the files "
+                           "already there are as they were") from exc
     return out
 
 

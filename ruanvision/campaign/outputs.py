@@ -13,13 +13,16 @@ The Rerun recording is :class:`ruanvision.campaign.recording.RerunRecording`.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import CampaignError
 from .documents import CapturedFrame, Document, Event, Measurement, Plan
+from .folder import digest, frame_problem, fsync_dir, read_frame
 from .journal import JOURNAL_NAME, Journal
 from .records import StepRecord
 
@@ -47,20 +50,50 @@ def frame_files(cameras: Sequence[Iterable[str]]) -> tuple[str, ...]:
     return tuple(frame_file(cam, k) for k, names in enumerate(cameras) for cam in names)
 
 
-def load_jpegs(folder: Path, record: StepRecord, cameras: Sequence[str]) -> list[dict[str, bytes]]:
-    """The JPEGs a committed step kept, one dict per captured frame."""
+@dataclass(frozen=True)
+class FrameProblem:
+    """A committed frame that is not on disk as the journal recorded it."""
+
+    step: int
+    config: str
+    camera: str
+    frame: int
+    path: Path
+    problem: str  # "missing", "its SHA-256 is not the committed frame's", ...
+
+    def __str__(self) -> str:
+        return f"step {self.step} ({self.config}) camera {self.camera} frame {self.frame}: {self.problem}"
+
+
+def check_frames(folder: Path, record: StepRecord, cameras: Sequence[str]) -> tuple[
+        list[dict[str, bytes]], list[FrameProblem]]:
+    """The JPEGs a committed step kept (one dict per captured frame) and what is wrong with
+    them: each is checked against its size and SHA-256 in the record (journals from before
+    frame hashes: that it is a whole JPEG)."""
     where = step_dir(folder, record.index)
-    out = []
+    out, problems = [], []
     for k in range(len(record.frames)):
         images = {}
         for cam in cameras:
-            path = where / frame_file(cam, k)
-            try:
-                images[cam] = path.read_bytes()
-            except FileNotFoundError:
-                raise CampaignError(f"{path}: a committed frame is missing") from None
+            name = frame_file(cam, k)
+            data = read_frame(where / name)
+            expected = record.frame_digests.get(name) if record.frame_digests is not None else None
+            why = frame_problem(data, expected)
+            if why is not None or data is None:
+                problems.append(FrameProblem(record.index, record.config, cam, k, where / name,
+                                             why or "missing"))
+            else:
+                images[cam] = data
         out.append(images)
-    return out
+    return out, problems
+
+
+def load_jpegs(folder: Path, record: StepRecord, cameras: Sequence[str]) -> list[dict[str, bytes]]:
+    """The JPEGs a committed step kept, one dict per captured frame, each checked."""
+    frames, problems = check_frames(folder, record, cameras)
+    if problems:
+        raise CampaignError(f"{problems[0].path}: {problems[0]}")
+    return frames
 
 
 def write_durably(path: Path, data: bytes) -> None:
@@ -75,22 +108,37 @@ class JournalWriter:
 
     The campaign's journal must already exist (:func:`ruanvision.campaign.session.create`
     writes its header); a partial last line left by a crash is cut when it opens.
-    A step's writes (its JPEGs, then its journal line) are the place a transaction
-    of the campaign folder belongs.
+    A step is a transaction: its JPEGs are written and synced (files and folder),
+    then its journal line, the commit point, carrying each JPEG's size and SHA-256.
     """
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
         self.journal, self.contents = Journal.open_existing(folder / JOURNAL_NAME)
+        self._written: dict[int, dict[str, dict[str, object]]] = {}
 
     def __call__(self, doc: Document) -> None:
         if isinstance(doc, CapturedFrame):
             where = step_dir(self.folder, doc.index)
-            where.mkdir(parents=True, exist_ok=True)
+            if not where.is_dir():
+                where.mkdir(parents=True, exist_ok=True)
+                fsync_dir(where.parent)
+            written = self._written.setdefault(doc.index, {})
             for cam, data in doc.jpegs.items():
-                write_durably(where / frame_file(cam, doc.record.frame), data)
+                name = frame_file(cam, doc.record.frame)
+                write_durably(where / name, data)
+                written[name] = digest(data)
         elif isinstance(doc, Measurement):
-            self.journal.append(doc.record.to_dict())
+            record = doc.record
+            written = self._written.pop(record.index, {})
+            if written:
+                fsync_dir(step_dir(self.folder, record.index))
+            if record.frame_digests is None:
+                record = dataclasses.replace(record, frame_digests=written)
+            elif {k: dict(v) for k, v in record.frame_digests.items()} != written:
+                raise CampaignError(f"step {record.index}: the frames written are not the frames "
+                                    "its record describes; the step is not committed")
+            self.journal.append(record.to_dict())
         elif isinstance(doc, Event):
             self.journal.append(doc.to_dict())
         elif isinstance(doc, Plan):
@@ -125,20 +173,21 @@ def _cell(v: Any) -> Any:
 
 class MeasurementsTable:
     """``measurements.csv``: started afresh by the :class:`Plan` document (the journal's steps
-    are replayed into it), a step's rows appended and synced when its measurement arrives."""
+    are replayed into it), a step's rows appended and synced when its measurement arrives.
+
+    The campaign session rebuilds it beside the old table (``path`` a staging file) and
+    points ``path`` at the real one once the rebuild is swapped in."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
 
     def __call__(self, doc: Document) -> None:
         if isinstance(doc, Plan):
-            self.path.unlink(missing_ok=True)
+            with open(self.path, "w", newline="", encoding="utf-8") as fh:
+                csv.DictWriter(fh, fieldnames=MEASUREMENT_COLUMNS).writeheader()
         elif isinstance(doc, Measurement):
-            new = not self.path.exists()
             with open(self.path, "a", newline="", encoding="utf-8") as fh:
                 w = csv.DictWriter(fh, fieldnames=MEASUREMENT_COLUMNS)
-                if new:
-                    w.writeheader()
                 for row in measurement_rows(doc.record):
                     w.writerow({k: _cell(v) for k, v in row.items()})
                 fh.flush()

@@ -25,6 +25,7 @@ Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..configs import Configuration, spring_names
+from ..errors import CampaignError
 from ..geometry.camera import CameraGroup
 from ..rig import Rig
 from .documents import CapturedFrame, Document, Event, Measurement, Plan
@@ -74,6 +76,29 @@ def blueprint(rig: Rig) -> rrb.Blueprint:
     )
 
 
+def recording_disabled(path: Path | str) -> str:
+    """The one line for ``RERUN=off`` (the Rerun SDK's own switch) where a recording is part of
+    what a command writes."""
+    return (f"RERUN={os.environ.get('RERUN', '')} in the environment switches the Rerun SDK off, so "
+            f"{path} would not be written, and it is part of the campaign's record (its copy of "
+            "every frame, what review and reprocess read): unset RERUN (or set RERUN=on) and run "
+            "again")
+
+
+def check_recording_enabled(path: Path | str) -> None:
+    """Refuse to start a run whose recording the environment switches off (``RERUN=off``).
+
+    Why refuse rather than write it anyway: the switch is the user's, and Rerun's own;
+    overriding it would surprise, and running without the file would leave a campaign
+    folder without the recording its summary names and the rebuild on resume would
+    need. Checked before anything is written.
+    """
+    # As the SDK reads its switch (case aside): a throwaway stream would tell too, but warns
+    # on the way out.
+    if os.environ.get("RERUN", "").lower() in ("0", "false", "off"):
+        raise CampaignError(recording_disabled(path))
+
+
 def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
     return [m.color_rgb for m in rig.markers]
 
@@ -91,6 +116,8 @@ class RecordingWriter:
         self.path = path
         self.rig = rig
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        if not rr.is_enabled(self.rec):
+            raise CampaignError(recording_disabled(path))
         self.rec.save(str(path), default_blueprint=blueprint(rig))
         self.rec.send_recording_name(name)
         self._frame = 0
@@ -239,6 +266,11 @@ class RerunRecording:
             writer.log_step(doc.record, doc.backbone_mm)
         elif isinstance(doc, Event):
             writer.log_text(doc.log_text, level=doc.level)
+
+    def flush(self) -> None:
+        """Everything logged so far is in the file (before it is swapped in)."""
+        if self.writer is not None:
+            self.writer.rec.flush()
 
     def close(self) -> None:
         if self.writer is not None:

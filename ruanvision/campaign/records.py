@@ -13,6 +13,8 @@ A step record (``{"type": "step", ...}``, one journal line per committed step)::
     reprocessed                 (re-processed campaigns) the original status and reason
     truth                       (simulated rig) the true markers of the last frame
     frame_files                 the JPEGs kept in frames/step-NNNN/, CAMERA-K.jpg
+    frame_digests               each JPEG's size and SHA-256: {"front-0.jpg": {"bytes", "sha256"}}
+                                (absent in journals written before frames were verified)
 
 Missing numbers are null in the JSON and NaN (or None) here. Positions are mm in
 the rig's world frame (+z down the hanging robot), angles in degrees.
@@ -249,6 +251,7 @@ class StepRecord:
     frame_files: tuple[str, ...] = ()
     truth: Mapping[str, Any] | None = None
     reprocessed: Mapping[str, Any] | None = None
+    frame_digests: Mapping[str, Mapping[str, Any]] | None = None  # file -> {"bytes", "sha256"}
 
     @property
     def ok(self) -> bool:
@@ -264,8 +267,8 @@ class StepRecord:
             frames=tuple(FrameRecord.from_dict(f) for f in d.get("frames", [])),
             summary={name: MarkerSummary.from_dict(s) for name, s in d.get("summary", {}).items()},
             arcs=tuple(_arc_from_dict(a) for a in d.get("arcs", [])),
-            frame_files=tuple(d.get("frame_files", ())), truth=d.get("truth"),
-            reprocessed=d.get("reprocessed"))
+            frame_files=tuple(str(f) for f in d.get("frame_files", ())), truth=d.get("truth"),
+            reprocessed=d.get("reprocessed"), frame_digests=_digests(d.get("frame_digests")))
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -281,4 +284,20 @@ class StepRecord:
         if self.truth is not None:
             out["truth"] = self.truth
         out["frame_files"] = list(self.frame_files)
+        if self.frame_digests is not None:
+            out["frame_digests"] = {name: dict(d) for name, d in self.frame_digests.items()}
         return clean(out)
+
+
+def _digests(d: Any) -> dict[str, dict[str, Any]] | None:
+    """A step's frame hashes, checked: file name -> {"bytes": int, "sha256": 64 hex digits}."""
+    if d is None:
+        return None
+    out = {}
+    for name, v in dict(d).items():
+        size, sha = v["bytes"], v["sha256"]
+        if (not isinstance(size, int) or isinstance(size, bool) or size < 0 or not isinstance(sha, str)
+                or len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha)):
+            raise ValueError(f"frame hash of {name!r} is not a size and a SHA-256: {v!r}")
+        out[str(name)] = {"bytes": size, "sha256": sha}
+    return out

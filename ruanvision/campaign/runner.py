@@ -16,9 +16,10 @@ springs are switched off first.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -33,8 +34,9 @@ from ..rig import Rig
 from ..tracking import FrameResult
 from . import measure
 from .documents import CapturedFrame, Document, Measurement, Stage, StepEnded, StepStarted
+from .folder import digest
 from .journal import now_iso
-from .outputs import frame_files
+from .outputs import frame_file, frame_files
 from .plan import Action, Capture, Cool, Heat, Plan, Release, Settle, Step
 from .records import Attempt, FrameRecord, SettleSample, StepRecord, TrackedMarker
 
@@ -97,6 +99,7 @@ class Runner:
                 kept = [CapturedFrame(step.index, rec, {name: _jpeg(img, q)
                                                         for name, img in frames.images.items()})
                         for frames, rec in captured]
+                record = with_digests(record, kept)
                 after = _Attempt(released_at=self.clock.now())  # cooling runs while the step is written
                 for doc in kept:
                     self.emit(doc)
@@ -269,6 +272,12 @@ def _until_release(actions: tuple[Action, ...]) -> tuple[Action, ...]:
 
 def _after_release(actions: tuple[Action, ...]) -> tuple[Action, ...]:
     return actions[len(_until_release(actions)):]
+
+
+def with_digests(record: StepRecord, kept: Sequence[CapturedFrame]) -> StepRecord:
+    """``record`` with the size and SHA-256 of every JPEG its step keeps (checked on resume)."""
+    return dataclasses.replace(record, frame_digests={
+        frame_file(cam, doc.record.frame): digest(data) for doc in kept for cam, data in doc.jpegs.items()})
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:

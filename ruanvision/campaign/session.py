@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import re
 import uuid
 from collections.abc import Callable, Sequence
@@ -22,7 +23,7 @@ from typing import Any
 
 from ..clock import Clock
 from ..configs import Configuration, parse_configurations
-from ..errors import CampaignError, CampaignExists
+from ..errors import CampaignError, CampaignExists, DriverError, RecordingError
 from ..hardware.cameras import CameraSource
 from ..hardware.driver import SpringDriver
 from ..rig import Rig, parse_rig
@@ -30,11 +31,20 @@ from ..settings import CampaignSettings
 from ..tables import TableReader, load_section, section_to_dict
 from .documents import CapturedFrame, Dispatcher, Document, Event, Measurement, Subscriber
 from .documents import Plan as PlanDoc
-from .journal import JOURNAL_NAME, Journal, JournalContents, read_journal
+from .folder import keep_aside, kept_stamp, not_writable, staging_path, swap_in
+from .journal import (
+    JOURNAL_NAME,
+    Journal,
+    JournalContents,
+    JournalEmpty,
+    now_iso,
+    read_journal,
+    rig_sha256,
+)
 from .measure import fit_step
-from .outputs import MEASUREMENTS_NAME, JournalWriter, MeasurementsTable, load_jpegs
+from .outputs import FRAMES_DIR, MEASUREMENTS_NAME, JournalWriter, MeasurementsTable, load_jpegs
 from .plan import Plan, Step
-from .recording import RECORDING_NAME, RerunRecording
+from .recording import CAMPAIGN_ENTITY, RECORDING_NAME, STEPS_ENTITY, RerunRecording
 from .records import StepRecord
 from .runner import FrameTracker, Runner, RunResult
 
@@ -70,17 +80,21 @@ def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, A
     """A new campaign folder with its journal header; refuses a folder that holds one.
 
     ``extra`` adds keys to the header (``reprocessed_from`` for a re-processed campaign).
+    The caller holds the folder's lock (:func:`ruanvision.campaign.folder.lock`) when
+    other runs may write there.
     """
-    check_new_folder(folder)
+    replace_empty = check_new_folder(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CampaignError(f"{folder}: cannot create the campaign folder: {exc.strerror}") from exc
     header = {
         "name": folder.name,
+        "campaign_id": str(uuid.uuid4()),
         "recording_id": str(uuid.uuid4()),
         "rig_name": rig.name,
         "rig_file": rig.source,
+        "rig_sha256": rig_sha256(rig.text),
         "rig_text": rig.text,
         "n_segments": rig.robot.n_segments,
         "markers": list(rig.marker_names),
@@ -90,14 +104,39 @@ def create(folder: Path, rig: Rig, plan: Plan, hardware_description: dict[str, A
         "plan": plan.to_dict(),
         **(extra or {}),
     }
-    Journal.create(folder / JOURNAL_NAME, header).close()
+    try:
+        Journal.create(folder / JOURNAL_NAME, header, replace_empty=replace_empty).close()
+    except OSError as exc:
+        raise not_writable(folder, exc, "a new campaign") from exc
+    header = read_journal(folder / JOURNAL_NAME).header  # as written, with its format and time
     return Campaign(folder, rig, plan, header, set())
 
 
-def check_new_folder(folder: Path) -> None:
-    """Refuse a folder that already holds a campaign."""
-    if (folder / JOURNAL_NAME).exists():
-        raise CampaignExists(f"{folder}: a campaign is already recorded here", folder)
+def check_new_folder(folder: Path) -> bool:
+    """Refuse a folder that already holds a campaign; True when it holds a journal with no
+    complete first record (a campaign stopped while it was being created), which a new
+    campaign may take the place of: nothing was measured in it."""
+    path = folder / JOURNAL_NAME
+    if not path.exists() and not path.is_symlink():
+        return False
+    try:
+        read_journal(path)
+    except JournalEmpty:
+        if any(step_dirs(folder)):
+            raise CampaignError(f"{folder}: its journal has no complete first record but frames/ "
+                                "holds frames: not a folder for a new campaign; choose another "
+                                "--out") from None
+        return True
+    except CampaignError:
+        pass  # damaged, but a campaign: not to be overwritten
+    raise CampaignExists(f"{folder}: a campaign is already recorded here", folder)
+
+
+def step_dirs(folder: Path) -> list[Path]:
+    try:
+        return sorted(p for p in (folder / FRAMES_DIR).iterdir() if p.name.startswith("step-"))
+    except OSError:
+        return []
 
 
 def load(folder: Path) -> tuple[Campaign, JournalContents]:
@@ -115,6 +154,13 @@ def from_header(header: dict[str, Any], where: str) -> tuple[Rig, Plan]:
         steps = tuple(Step.from_dict(d, rig.robot.n_segments, settings) for d in header["plan"])
     except KeyError as exc:
         raise CampaignError(f"{where}: the campaign record lacks {exc}") from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise CampaignError(f"{where}: the campaign record's plan is malformed "
+                            f"({type(exc).__name__}: {exc})") from None
+    if list(rig.marker_names) != list(header.get("markers", rig.marker_names)) or \
+            list(rig.camera_names) != list(header.get("cameras", rig.camera_names)):
+        raise CampaignError(f"{where}: the campaign record's markers and cameras are not its rig "
+                            "copy's (edited by hand?)")
     return rig, Plan(steps, settings)
 
 
@@ -126,7 +172,8 @@ def outputs(campaign: Campaign) -> list[Subscriber]:
 
 def replay(campaign: Campaign, contents: JournalContents, emit: Callable[[Document], None]) -> None:
     """The journal as documents, to rebuild outputs from it: the campaign record, every
-    committed step (its kept frames read back, then its measurement), then the events."""
+    committed step (its kept frames read back and checked, then its measurement), then the
+    events."""
     folder, rig = campaign.folder, campaign.rig
     emit(PlanDoc(campaign.header))
     for raw in contents.steps:
@@ -139,26 +186,154 @@ def replay(campaign: Campaign, contents: JournalContents, emit: Callable[[Docume
         emit(Event.from_dict(event))
 
 
+# -- rebuilding the outputs: a transaction ------------------------------------------------
+
+@dataclass
+class OldRecording:
+    """What the campaign.rrd already in a folder holds, as far as it can be read."""
+
+    recording_id: str | None
+    steps: dict[int, dict[str, Any]]  # step index -> the step record it keeps
+    readable: bool  # read to its end (or cut at its tail only, as a killed run leaves it)
+    problem: str = ""
+
+
+def read_old_recording(path: Path) -> OldRecording | None:
+    """The recording at ``path`` (None when there is none), read as far as it goes."""
+    from ..review.rrd import RRD_MAGIC, iter_rows  # review reads recordings; it imports us
+
+    if not path.exists() and not path.is_symlink():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        return OldRecording(None, {}, False, f"cannot be read ({exc.strerror})")
+    if not head.startswith(RRD_MAGIC):
+        return OldRecording(None, {}, len(head) == 0, "not a Rerun recording")
+    rec_id: str | None = None
+    steps: dict[int, dict[str, Any]] = {}
+    try:
+        for entity, row in iter_rows(path, [f"/{CAMPAIGN_ENTITY}", f"/{STEPS_ENTITY}"]):
+            try:
+                if entity.strip("/") == CAMPAIGN_ENTITY and "header" in row and rec_id is None:
+                    rec_id = str(json.loads(row["header"][0]).get("recording_id"))
+                elif "record" in row:
+                    record = json.loads(row["record"][0])
+                    steps[int(record["index"])] = record
+            except (ValueError, TypeError, KeyError, AttributeError):
+                return OldRecording(rec_id, steps, False, "holds a damaged record")
+    except RecordingError as exc:
+        # A killed run leaves its last message cut short: nothing lies beyond it.
+        tail = "exceeds file size" in str(exc)
+        return OldRecording(rec_id, steps, tail, "" if tail else f"cannot be read to its end ({exc})")
+    return OldRecording(rec_id, steps, True)
+
+
+def check_recording_identity(campaign: Campaign, old: OldRecording | None, path: Path) -> None:
+    """Refuse a recording in the folder that belongs to another campaign."""
+    want = campaign.header.get("recording_id")
+    if old is not None and old.recording_id is not None and old.recording_id != want:
+        raise CampaignError(f"{path} and {JOURNAL_NAME} are not from the same campaign (recording "
+                            f"ids {old.recording_id} and {want}); nothing was changed: put the "
+                            "right one back, or move the other out of the folder, and try again")
+
+
+def lost_steps(old: OldRecording, contents: JournalContents) -> list[int]:
+    """Steps the old recording keeps that the journal does not (a journal cut short, steps set
+    aside): the rebuilt recording would not have them."""
+    have = {int(s["index"]): s.get("time") for s in contents.steps}
+    return sorted(i for i, rec in old.steps.items() if have.get(i, object()) != rec.get("time"))
+
+
+def rebuild_outputs(campaign: Campaign, contents: JournalContents,
+                    warn: Callable[[str], None] | None = None) -> list[Subscriber]:
+    """The recording and measurements table rebuilt from the journal and its checked frames,
+    each beside the old one, then swapped in; returns them, open, to follow the run.
+
+    A failure leaves the old files as they were. An old recording that holds steps the
+    journal lacks (or that cannot be read through) is not overwritten: it is moved to
+    ``kept/STAMP/`` first, and ``warn`` is told.
+    """
+    folder = campaign.folder
+    rrd, table_path = folder / RECORDING_NAME, folder / MEASUREMENTS_NAME
+    old = read_old_recording(rrd)
+    check_recording_identity(campaign, old, rrd)
+    recording = RerunRecording(staging_path(rrd), campaign.rig)
+    table = MeasurementsTable(staging_path(table_path))
+
+    def emit(doc: Document) -> None:
+        recording(doc)
+        table(doc)
+
+    try:
+        replay(campaign, contents, emit)
+        recording.flush()
+    except BaseException as exc:
+        recording.close()
+        for p in (recording.path, table.path):
+            with contextlib.suppress(OSError):
+                p.unlink()
+        if isinstance(exc, OSError):
+            raise CampaignError(f"{folder}: cannot rebuild {RECORDING_NAME} and {MEASUREMENTS_NAME} "
+                                f"({exc.strerror or exc}); nothing was changed") from exc
+        raise
+    keep = None
+    if old is not None:
+        lost = lost_steps(old, contents)
+        if lost:
+            again = [i for i in lost if i not in contents.done]
+            keep = (f"it holds step(s) {_ranges(lost)} that the journal does not (a journal cut "
+                    "short, or steps set aside)"
+                    + (f"; step(s) {_ranges(again)} will be measured again" if again else ""))
+        elif not old.readable:
+            keep = f"it {old.problem}"
+    if keep is not None:
+        moved = keep_aside(folder, rrd, kept_stamp())
+        if warn is not None:
+            warn(f"{rrd} was not rebuilt over: {keep}; it is kept as {moved}")
+    swap_in(table.path, table_path)
+    swap_in(recording.path, rrd)
+    table.path, recording.path = table_path, rrd
+    return [recording, table]
+
+
+def _ranges(indices: Sequence[int]) -> str:
+    out: list[str] = []
+    for i in sorted(indices):
+        if out and out[-1].split("-")[-1] == str(i - 1):
+            out[-1] = f"{out[-1].split('-')[0]}-{i}"
+        else:
+            out.append(str(i))
+    return ", ".join(out)
+
+
 def run(campaign: Campaign, hardware: Hardware, *, subscribers: Sequence[Subscriber] = (),
         resumed: JournalContents | None = None, check_rest: bool = True,
         warn: Callable[[str], None] | None = None) -> RunResult:
     """Run (or continue) ``campaign`` on ``hardware`` until every step is committed.
 
-    The journal subscribes first; the recording and the measurements table are
-    rebuilt from it, then they and ``subscribers`` (a progress display) follow the
-    run. It starts (and every resumption starts) by measuring the rest pose
-    against the rig's geometry: a drifted calibration is warned about (``warn``)
-    and journalled. Ctrl-C, SIGTERM and errors leave the springs off, the journal
-    consistent and the recording closed; the interruption is written to the journal.
+    The recording and the measurements table are rebuilt from the journal (a
+    transaction: :func:`rebuild_outputs`); then the journal subscribes first, and
+    they and ``subscribers`` (a progress display) follow the run. It starts (and
+    every resumption starts) by measuring the rest pose against the rig's geometry:
+    a drifted calibration is warned about (``warn``) and journalled. Ctrl-C,
+    SIGTERM and errors leave the springs off, the journal consistent and the
+    recording closed; every stop is journalled with the proof that the springs are off.
     """
-    journal = JournalWriter(campaign.folder)
-    contents = journal.contents
-    bus = Dispatcher(journal, outputs(campaign))
     try:
-        replay(campaign, contents, bus.replay)
+        contents = read_journal(campaign.folder / JOURNAL_NAME)
+        rebuilt = rebuild_outputs(campaign, contents, warn)
+    except BaseException:
+        _quietly(hardware.close)
+        raise
+    bus = Dispatcher(None, rebuilt)
+    try:
+        journal = JournalWriter(campaign.folder)
+        bus.critical = journal
         for sub in subscribers:
             bus.subscribe(sub)
-        return _run(campaign, hardware, bus, contents, resumed, check_rest, warn)
+        return _run(campaign, hardware, bus, journal.contents, resumed, check_rest, warn)
     finally:
         _quietly(hardware.close)
         bus.close()
@@ -184,12 +359,40 @@ def _run(campaign: Campaign, hardware: Hardware, emit: Dispatcher, contents: Jou
     except BaseException as exc:
         reason = ("interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt)
                   else f"{type(exc).__name__}: {exc}")
-        _quietly(lambda: emit(Event("interrupted", reason, level="ERROR")))
+        proof = springs_off(hardware.driver, lost=exc if isinstance(exc, DriverError) else None)
+        _quietly(lambda: emit(Event("interrupted", reason, {"springs_off": proof}, level="ERROR")))
         raise
     detail = (f"{n_done + len(result.measured)} of {n_plan} steps done, "
               f"{len(result.failed)} failed in this run")
-    emit(Event("end", detail))
+    emit(Event("end", detail, {"springs_off": springs_off(hardware.driver)}))
     return result
+
+
+def springs_off(driver: SpringDriver, lost: BaseException | None = None) -> dict[str, Any]:
+    """The proof, for the journal, that every spring is off after a stop: the board's own
+    STATUS after the runner's OFF; or, where the link is gone, that the board's watchdog
+    (its ``watchdog_s`` from the handshake) cuts everything that long after the host's
+    last line."""
+    try:
+        status = driver.status()
+    except Exception as exc:
+        limits = getattr(driver, "limits", None)
+        why = str(lost or exc)
+        if limits is not None:
+            return {"confirmed_by": "watchdog", "watchdog_s": limits.watchdog_s, "time": now_iso(),
+                    "detail": f"no answer from the board ({why}): its watchdog switches every "
+                              f"spring off {limits.watchdog_s:g} s after the host's last line"}
+        return {"confirmed_by": None, "time": now_iso(),
+                "detail": f"not confirmed: the driver reports no status ({why})"}
+    if status.on_mask:
+        with contextlib.suppress(Exception):
+            driver.all_off()
+            status = driver.status()
+    out = {"confirmed_by": "board", "time": now_iso(), "on_mask": status.on_mask,
+           "springs_on": list(status.springs_on), "watchdog_tripped": status.watchdog_tripped}
+    out["detail"] = ("the board reports every spring off" if not status.on_mask else
+                     f"the board still reports {', '.join(status.springs_on)} on")
+    return out
 
 
 def _quietly(fn: Callable[[], Any]) -> None:

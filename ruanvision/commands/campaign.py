@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
@@ -12,12 +13,13 @@ from types import FrameType
 from typing import Any
 
 from .. import devices
-from ..campaign import session
+from ..campaign import folder as campaign_folder
+from ..campaign import repair, session
 from ..campaign.documents import Document, Stage, StepEnded, StepStarted
 from ..campaign.journal import JOURNAL_NAME, JournalContents, read_journal
 from ..campaign.outputs import MEASUREMENTS_NAME
 from ..campaign.plan import Plan, build_plan, format_duration
-from ..campaign.recording import RECORDING_NAME
+from ..campaign.recording import RECORDING_NAME, check_recording_enabled
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
@@ -52,7 +54,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--out", type=Path, metavar="DIR",
                    help="campaign folder (default: recordings/<rig name>-<date>-<time>)")
     o.add_argument("--resume", type=Path, metavar="DIR",
-                   help="continue the campaign in DIR after its last complete step")
+                   help="continue the campaign in DIR after its last complete step; every "
+                        "committed frame is first checked against the size and SHA-256 the "
+                        "journal keeps, and campaign.rrd and measurements.csv are rebuilt beside "
+                        "the old ones and swapped in only once whole")
+    fix = p.add_argument_group(
+        "repairing a campaign folder (with --resume; nothing is deleted: what is replaced goes to "
+        "DIR/kept/)")
+    fix.add_argument("--remeasure-steps", type=step_list, metavar="LIST", default=[],
+                     help="measure these steps again (e.g. 3,5-7): their records stay in the "
+                          "journal, set aside, their frames move to DIR/kept/; for steps whose "
+                          "frames are missing or corrupt, or whose journal line is damaged")
+    fix.add_argument("--recover-frames", action="store_true",
+                     help="write missing or corrupt frames back from the copy the recording "
+                          "(campaign.rrd, or one in DIR/kept/) holds, when that copy's SHA-256 is "
+                          "the one the journal recorded")
+    fix.add_argument("--set-aside-lines", type=step_list, metavar="LIST", default=[],
+                     help="set aside damaged journal lines whose step cannot be read (they stay in "
+                          "the file; a step they held is measured again)")
     h = p.add_argument_group("hardware (default: the rig's [driver] port; the simulated cameras "
                              "when the port is 'sim')")
     h.add_argument("--port", help="SMA driver: 'sim', a serial device or a pyserial URL "
@@ -98,10 +117,34 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
             ("--no-return-to-rest", args.no_return_to_rest or None)) if value is not None]
         if clash:
             parser.error(f"--resume continues the recorded plan; {clash[0]} cannot change it")
+    if args.resume is None:
+        for flag, value in (("--remeasure-steps", args.remeasure_steps),
+                            ("--recover-frames", args.recover_frames),
+                            ("--set-aside-lines", args.set_aside_lines)):
+            if value:
+                parser.error(f"{flag} repairs a campaign folder: it goes with --resume DIR")
+    elif args.dry_run and (args.remeasure_steps or args.recover_frames or args.set_aside_lines):
+        parser.error("--dry-run changes nothing: it does not go with the repairs")
     if args.camera_device and args.replay:
         parser.error("--camera-device and --replay both choose the cameras: give one of them")
     if args.speed is not None and not args.speed > 0:
         parser.error(f"--speed must be positive, got {args.speed!r}")
+
+
+def step_list(text: str) -> list[int]:
+    """``3,5-7`` -> ``[3, 5, 6, 7]``: step indices or journal lines."""
+    out: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected numbers and ranges such as 3,5-7, got "
+                                             f"{text!r}") from None
+        if lo < 0 or hi < lo or hi - lo > 100_000:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} is not a range of numbers from 0 up")
+        out += range(lo, hi + 1)
+    return sorted(set(out))
 
 
 def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
@@ -145,31 +188,83 @@ class ProgressBar:
 
 def run_campaign(args: argparse.Namespace) -> int:
     _check_args(args.parser, args)
-    resumed = None
-    if args.resume is not None:
-        camp, resumed = session.load(args.resume)
-        rig, plan = camp.rig, camp.plan
-    else:
-        rig = resolve_rig(args.rig)
-        plan = _plan_from_args(rig, args)
     if args.dry_run:
-        _dry_run(args, rig, plan, start=len(resumed.done) if resumed else 0)
+        if args.resume is not None:
+            camp, resumed = session.load(args.resume)
+            _dry_run(args, camp.rig, camp.plan, start=len(resumed.done))
+        else:
+            rig = resolve_rig(args.rig)
+            _dry_run(args, rig, _plan_from_args(rig, args), start=0)
         return 0
+    if args.resume is not None:
+        folder = args.resume
+        if not folder.is_dir():
+            raise CampaignError(f"{folder}: no such campaign folder" if not folder.exists()
+                                else f"{folder}: not a folder (give the campaign folder, which "
+                                     "holds journal.jsonl)")
+        check_recording_enabled(folder / RECORDING_NAME)
+        with campaign_folder.lock(folder, "campaign --resume"):
+            campaign_folder.remove_stale_staging(folder)
+            checked = repair.check_resume(folder, remeasure=args.remeasure_steps,
+                                          set_aside_lines=args.set_aside_lines,
+                                          recover=args.recover_frames)
+            for note in checked.notes:
+                print(f"ruanvision: note: {note}", file=sys.stderr)
+            camp = checked.campaign
+            hardware = _open_checked(camp.rig, camp.plan, args)
+            try:
+                resumed = repair.apply(checked)
+            except BaseException:
+                hardware.close()
+                raise
+            return _finish(args, camp, hardware, resumed)
+    rig = resolve_rig(args.rig)
+    plan = _plan_from_args(rig, args)
+    folder = args.out if args.out is not None else session.default_folder(rig)
+    check_recording_enabled(folder / RECORDING_NAME)
+    created = not folder.exists()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise campaign_folder.not_writable(folder, exc, "a new campaign") from exc
+    with campaign_folder.lock(folder, "campaign") as held:
+        try:
+            session.check_new_folder(folder)
+            campaign_folder.remove_stale_staging(folder)
+            hardware = _open_checked(rig, plan, args)
+            try:
+                camp = session.create(folder, rig, plan, hardware.description)
+            except BaseException:
+                hardware.close()
+                raise
+        except CampaignExists as exc:
+            raise CampaignError(f"{exc}; use --resume {exc.folder} to continue it, or choose "
+                                "another --out") from None
+        except BaseException:
+            if created:  # leave no empty folder behind a run that never began
+                held.release()
+                with contextlib.suppress(OSError):
+                    (folder / campaign_folder.LOCK_NAME).unlink()
+                    folder.rmdir()
+            raise
+        return _finish(args, camp, hardware, None)
+
+
+def _open_checked(rig: Rig, plan: Plan, args: argparse.Namespace) -> session.Hardware:
+    """The hardware, once the plan is known to stay within the limits its driver reports."""
     hardware = open_hardware(rig, args)
     try:
         reported = hardware.driver.limits
         if reported is not None:
             plan.check_limits(reported.max_on_s, reported.cooldown_s)
-        if args.resume is None:
-            folder = args.out if args.out is not None else session.default_folder(rig)
-            try:
-                camp = session.create(folder, rig, plan, hardware.description)
-            except CampaignExists as exc:
-                raise CampaignError(f"{exc}; use --resume {exc.folder} to continue it, or choose "
-                                    "another --out") from None
     except BaseException:
         hardware.close()
         raise
+    return hardware
+
+
+def _finish(args: argparse.Namespace, camp: session.Campaign, hardware: session.Hardware,
+            resumed: JournalContents | None) -> int:
     t0 = time.monotonic()
     result = _run(args, camp, hardware, resumed)
     if isinstance(result, int):
@@ -209,20 +304,31 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
     except (DriverError, CameraError) as exc:
         # The hardware failed mid-run (a cable pulled, a camera gone): not a user mistake.
         bar.close()
-        print(f"ruanvision: campaign stopped: {exc}; springs are off (the board switches "
-              f"everything off 1 s after the host falls silent); the completed steps are in "
+        print(f"ruanvision: campaign stopped: {exc}; {_springs(camp)}; the completed steps are in "
               f"{camp.folder}; continue with: ruanvision campaign --resume {camp.folder}",
               file=sys.stderr)
         return 1
     except (KeyboardInterrupt, Terminated) as exc:
         bar.close()
         print(f"ruanvision: campaign stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
-              f"springs are off; the completed steps are in {camp.folder}; continue with: "
+              f"{_springs(camp)}; the completed steps are in {camp.folder}; continue with: "
               f"ruanvision campaign --resume {camp.folder}", file=sys.stderr)
         return EXIT_TERMINATED if isinstance(exc, Terminated) else 130
     finally:
         signal.signal(signal.SIGTERM, previous)
         bar.close()
+
+
+def _springs(camp: session.Campaign) -> str:
+    """What the journal's last stop says of the springs (the board's STATUS, or its watchdog)."""
+    try:
+        events = read_journal(camp.folder / JOURNAL_NAME).events
+        proof = next(e["springs_off"] for e in reversed(events) if isinstance(e.get("springs_off"), dict))
+    except (CampaignError, StopIteration):
+        return "springs: not confirmed off (see the journal)"
+    if proof.get("confirmed_by") == "board":
+        return f"springs are off ({proof.get('detail')}, journalled)"
+    return f"springs: {proof.get('detail')}"
 
 
 def _print_summary(args: argparse.Namespace, camp: session.Campaign, measured_now: int,

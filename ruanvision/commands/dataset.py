@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 from pathlib import Path
 
 from .. import dataset as ds
-from ..errors import DatasetError
+from ..campaign import folder
+from ..campaign.journal import JOURNAL_NAME
+from ..errors import CampaignError, DatasetError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Build the validation dataset (dataset.csv: per configuration the median marker "
                     "poses, their spread, the PCC arcs fitted per segment, displacements from rest), "
                     "the pose-to-springs matrix (matrix.csv) and the list of failed steps "
-                    "(failed.csv) from a campaign folder's journal. Run at the end of every campaign.")
+                    "(failed.csv) from a campaign folder's journal. Run at the end of every campaign. "
+                    "Each file is written beside the old one and swapped in whole. Writing into a "
+                    "campaign folder takes its lock (one writer per folder): a folder a campaign is "
+                    "running in is refused, naming that run's PID.")
     p.add_argument("folder", type=Path, metavar="DIR", help="campaign folder")
     p.add_argument("--format", default="csv", metavar="LIST",
                    help=f"comma-separated formats among {', '.join(ds.FORMATS)} "
@@ -47,13 +53,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_dataset(args: argparse.Namespace) -> int:
     formats = [f.strip() for f in args.format.split(",") if f.strip()]
-    data = ds.build_from_folder(args.folder)
     out = args.out or args.folder
+    if not args.folder.is_dir():
+        data = ds.build_from_folder(args.folder)  # says what is wrong with it
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise DatasetError(f"{out}: cannot create folder: {exc.strerror}") from exc
-    files = ds.write(data, out, formats)
+    with contextlib.ExitStack() as stack:
+        if out.resolve() == args.folder.resolve() or (out / JOURNAL_NAME).exists():
+            # Writing into a campaign folder: one writer at a time (a running campaign included).
+            try:
+                stack.enter_context(folder.lock(out, "dataset"))
+            except CampaignError as exc:
+                raise DatasetError(str(exc)) from exc
+        data = ds.build_from_folder(args.folder)
+        files = ds.write(data, out, formats)
     counts = data.table["status"].value_counts().to_dict()
     if args.json:
         print(json.dumps({"files": [str(f) for f in files], "configurations": len(data.table),

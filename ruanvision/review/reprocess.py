@@ -31,15 +31,17 @@ from typing import Any
 import numpy as np
 
 from .. import dataset
-from ..campaign import measure, session
+from ..campaign import folder, measure, session
 from ..campaign.documents import CapturedFrame, Dispatcher, Event, Measurement
 from ..campaign.documents import Plan as PlanDoc
-from ..campaign.journal import JOURNAL_NAME, now_iso, read_journal
-from ..campaign.outputs import MEASUREMENTS_NAME, JournalWriter, frame_files
+from ..campaign.folder import frame_problem
+from ..campaign.journal import FORMAT_VERSION, JOURNAL_NAME, check_header, check_step, now_iso, read_journal
+from ..campaign.outputs import MEASUREMENTS_NAME, JournalWriter, frame_file, frame_files
+from ..campaign.plan import Plan
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.records import Attempt, FrameRecord, StepRecord
-from ..campaign.runner import FrameTracker, decode_jpeg
-from ..errors import RecordingError, TrackingError
+from ..campaign.runner import FrameTracker, decode_jpeg, with_digests
+from ..errors import CampaignError, RecordingError, TrackingError
 from ..hardware.cameras import Frames
 from ..rig import Rig
 from .rrd import (
@@ -80,7 +82,11 @@ def campaign_source(opened: OpenedRecording) -> CampaignSource:
     path = opened.path
     header = campaign_record(path)
     if header is not None:
-        return CampaignSource(header, step_records(path), f"{opened.source} (its campaign record)")
+        where = f"{opened.source} (its campaign record)"
+        # Recordings keep the header as the journal's first line has it, older ones without
+        # its type and format.
+        checked = check_header({"type": "campaign", "format": FORMAT_VERSION, **header}, where)
+        return CampaignSource(checked, step_records(path), where)
     journal = opened.source.parent / JOURNAL_NAME
     if journal.is_file():
         contents = read_journal(journal)
@@ -238,6 +244,18 @@ def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFac
         raise RecordingError(f"{opened.source}: keeps no camera frames" if not kept else
                              f"{opened.source}: keeps no frames of camera {missing[0]!r}")
     session.check_new_folder(out)  # before the tracker loads: a mistake should cost nothing
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise folder.not_writable(out, exc, "reprocess") from exc
+    with folder.lock(out, "reprocess"):
+        return _reprocess(opened, out, source, rig, plan, cams, tracker_factory, progress)
+
+
+def _reprocess(opened: OpenedRecording, out: Path, source: CampaignSource, rig: Rig, plan: Plan,
+               cams: list[str], tracker_factory: TrackerFactory | None,
+               progress: Progress | None) -> ReprocessResult:
+    session.check_new_folder(out)  # again, under the lock
     tracker = (tracker_factory or default_tracker)(rig)
     tracker_name = f"{type(tracker).__module__}.{type(tracker).__qualname__}"
     limit = plan.settings.max_reprojection_px
@@ -265,9 +283,17 @@ def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFac
             if original is None:
                 skipped.append((index, "cut short: frames but no step record"))
                 continue
+            damaged = check_step(original, source.header)
+            if damaged is not None:
+                skipped.append((index, f"its record is damaged: {damaged}"))
+                continue
             kept_frames = original.get("frames", [])
             if len(jpegs) != len(kept_frames):
                 skipped.append((index, f"{len(jpegs)} frame(s) kept of the {len(kept_frames)} recorded"))
+                continue
+            bad = _frame_problem(original, jpegs)
+            if bad is not None:
+                skipped.append((index, bad))
                 continue
             record, backbone = _retrack(rig, tracker, original, jpegs, limit)
             for frame, images in zip(record.frames, jpegs, strict=True):
@@ -300,13 +326,29 @@ def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFac
                            tuple(files), _count(before), _count(after))
 
 
+def _frame_problem(original: Mapping[str, Any], jpegs: Sequence[Mapping[str, bytes]]) -> str | None:
+    """Why the recording's copy of a step's frames is not what its record committed: a size or
+    SHA-256 that differs (records from before frame hashes: a JPEG that is not whole)."""
+    digests = original.get("frame_digests")
+    for k, images in enumerate(jpegs):
+        for cam, data in images.items():
+            expected = digests.get(frame_file(cam, k)) if isinstance(digests, dict) else None
+            why = frame_problem(data, expected)
+            if why is not None:
+                return f"camera {cam} frame {k} in the recording: {why}"
+    return None
+
+
 def _retrack(rig: Rig, tracker: FrameTracker, original: Mapping[str, Any],
              jpegs: Sequence[Mapping[str, bytes]],
              max_reprojection_px: float) -> tuple[StepRecord, np.ndarray | None]:
     """A step record like the runner's, from ``tracker`` on the step's kept JPEGs."""
     frames = []
     for k, (images, kept) in enumerate(zip(jpegs, original["frames"], strict=True)):
-        decoded = {cam: decode_jpeg(data) for cam, data in images.items()}
+        try:
+            decoded = {cam: decode_jpeg(data) for cam, data in images.items()}
+        except CampaignError as exc:
+            raise CampaignError(f"step {original['index']} frame {k}: {exc}") from exc
         shot = Frames(decoded, float(kept.get("t_s", math.nan)), float(kept.get("wall_time", 0.0)))
         try:
             result = tracker.track(decoded)
@@ -316,7 +358,7 @@ def _retrack(rig: Rig, tracker: FrameTracker, original: Mapping[str, Any],
     problems = sorted({p for f in frames for p in measure.frame_problems(f.markers, max_reprojection_px)})
     summary = measure.summarize(rig.marker_names, [f.markers for f in frames])
     arcs, backbone = measure.fit_step(rig, summary)
-    record = StepRecord(
+    record = with_digests(StepRecord(
         index=int(original["index"]), config=str(original["config"]), repeat=int(original.get("repeat", 1)),
         status="ok" if not problems else "failed", reason="; ".join(problems),
         # What happened on the robot (settling, retries) is history: kept as it was.
@@ -325,5 +367,6 @@ def _retrack(rig: Rig, tracker: FrameTracker, original: Mapping[str, Any],
         frame_files=frame_files([images.keys() for images in jpegs]),
         truth=original.get("truth"),
         reprocessed={"status": original.get("status"), "reason": original.get("reason", ""),
-                     "time": original.get("time")})
+                     "time": original.get("time")}),
+        [CapturedFrame(int(original["index"]), f, images) for f, images in zip(frames, jpegs, strict=True)])
     return record, backbone
