@@ -200,7 +200,13 @@ def build_from_folder(folder: Path) -> Dataset:
         raise DatasetError(str(exc)) from exc
     if not contents.steps:
         raise DatasetError(f"{path}: no step has been measured yet")
-    return build(contents, str(path))
+    try:
+        return build(contents, str(path))
+    except (ValueError, TypeError, KeyError, IndexError, ArithmeticError) as exc:
+        # The journal's records passed its checks; numbers that still break the fit are damage.
+        raise DatasetError(f"{path}: cannot build the dataset from its steps ({type(exc).__name__}: "
+                           f"{str(exc)[:160]}): a step record holds numbers the fit cannot use "
+                           "(damaged?)") from exc
 
 
 def write(ds: Dataset, folder: Path, formats: Sequence[str] = ("csv",)) -> list[Path]:

@@ -729,3 +729,23 @@ def test_the_lock_is_held_for_the_whole_run(folder, monkeypatch, capsys):
     t0 = time.monotonic()
     assert resume(capsys, d)[0] == 0
     assert seen and set(seen) == {"held"} and time.monotonic() - t0 < 60
+
+
+def test_no_file_in_the_folder_can_block_a_run(folder, fake_cli, capsys):
+    """FIFOs where the recording and the next step's frame go: the run neither blocks nor
+    loses the FIFO (kept aside); a FIFO as the journal is one line."""
+    d = folder("half")
+    os.mkfifo(d / "campaign.rrd.x")
+    (d / "campaign.rrd").unlink()
+    os.rename(d / "campaign.rrd.x", d / "campaign.rrd")
+    (d / "frames" / "step-0002").mkdir(parents=True, exist_ok=True)
+    os.mkfifo(d / "frames" / "step-0002" / "front-0.jpg")
+    code, _, err = resume(capsys, d)
+    assert code == 0, err
+    assert "is not a regular file" in err and list((d / "kept").glob("*/campaign.rrd"))
+    assert verify(d) == []
+    e = folder("done")
+    (e / "journal.jsonl").unlink()
+    os.mkfifo(e / "journal.jsonl")
+    code, _, err = resume(capsys, e)
+    assert code == 2 and "not a regular file" in one_line_error(err)

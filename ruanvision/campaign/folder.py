@@ -198,14 +198,15 @@ def write_atomically(path: Path, data: bytes) -> None:
 
 
 def remove_stale_staging(folder: Path) -> None:
-    """Remove replacements a killed run left half-built (``.NAME.PID.new``) in ``folder``.
+    """Remove replacements a killed run left half-built (``.NAME.PID.new``) in ``folder`` and
+    its step folders.
 
     Only under the folder's lock: no other run is building one then.
     """
     with contextlib.suppress(OSError):
-        for p in folder.glob(".*.new"):
+        for p in [*folder.glob(".*.new"), *folder.glob("frames/step-*/.*.new")]:
             with contextlib.suppress(OSError):
-                if p.is_file():
+                if p.is_file() and not p.is_symlink():
                     p.unlink()
 
 
@@ -213,14 +214,18 @@ def keep_aside(folder: Path, path: Path, stamp: str) -> Path:
     """Move ``path`` (a file or folder inside ``folder``) to ``folder/kept/STAMP/`` at the same
     relative place; returns where it went. Nothing is deleted."""
     rel = path.relative_to(folder)
-    target = folder / KEPT_DIR / stamp / rel
-    target.parent.mkdir(parents=True, exist_ok=True)
-    n = 1
-    while target.exists():
-        n += 1
-        target = folder / KEPT_DIR / f"{stamp}-{n}" / rel
+    try:
+        target = folder / KEPT_DIR / stamp / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(path, target)
+        n = 1
+        while target.exists() or target.is_symlink():
+            n += 1
+            target = folder / KEPT_DIR / f"{stamp}-{n}" / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(path, target)
+    except OSError as exc:
+        raise CampaignError(f"{path}: cannot be kept aside in {folder / KEPT_DIR} "
+                            f"({exc.strerror or exc}); nothing of it was changed") from exc
     fsync_dir(path.parent)
     fsync_dir(target.parent)
     return target
@@ -256,11 +261,22 @@ def frame_problem(data: bytes | None, expected: Mapping[str, Any] | None) -> str
     return None
 
 
-def read_frame(path: Path) -> bytes | None:
-    """A frame file's bytes, or None when it is missing (or is not a regular file)."""
+#: Larger than any frame a camera gives: a file this big is not read whole to be refused.
+MAX_FRAME_BYTES = 64 * 1024 ** 2
+
+
+def read_frame(path: Path, size: int | None = None) -> bytes | None:
+    """A frame file's bytes, or None when it is missing (or is not a regular file).
+
+    A file whose size is not ``size`` (the committed one), or too large to be a frame,
+    is read only as far as that, so that the check fails without reading all of it.
+    """
     try:
         if not path.is_file():
             return None
-        return path.read_bytes()
+        with open(path, "rb") as fh:
+            actual = os.fstat(fh.fileno()).st_size
+            limit = size if size is not None else MAX_FRAME_BYTES
+            return fh.read(limit + 1) if actual > limit else fh.read()
     except OSError:
         return None

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -100,7 +101,10 @@ def _is_int(value: Any) -> TypeGuard[int]:
 
 
 def _short(value: Any, limit: int = 60) -> str:
-    text = json.dumps(value, allow_nan=True) if not isinstance(value, str) else repr(value)
+    try:
+        text = json.dumps(value, allow_nan=True) if not isinstance(value, str) else repr(value)
+    except (ValueError, TypeError, RecursionError):
+        text = f"{_kind(value)} nested too deep to show"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -173,7 +177,20 @@ def check_step(rec: Mapping[str, Any], header: Mapping[str, Any]) -> str | None:
     except KeyError as exc:
         return f"step {index}'s record lacks {exc}"
     except (TypeError, ValueError, AttributeError, IndexError, OverflowError) as exc:
-        return f"step {index}'s record is malformed ({type(exc).__name__}: {exc})"
+        return f"step {index}'s record is malformed ({type(exc).__name__}: {str(exc)[:120]})"
+    for frame in record.frames:
+        for m in frame.markers:
+            if m.found and (why := _implausible(m.position_mm, m.axis)):
+                return f"step {index} frame {frame.frame} marker {m.name}: {why}"
+    for name, summary in record.summary.items():
+        if summary.n and (why := _implausible(summary.position_mm, summary.axis)):
+            return f"step {index}'s median of marker {name}: {why}"
+    for frame in record.frames:
+        if not (math.isfinite(frame.wall_time) and math.isfinite(frame.t_s)):
+            return f"step {index} frame {frame.frame}: its times are not numbers"
+    truth = rec.get("truth")
+    if truth is not None and not _truth_ok(truth):
+        return f"step {index}'s simulated truth is not a list of markers with positions"
     files = set(frame_files([header["cameras"]] * len(frames)))
     if "frame_files" in rec and set(record.frame_files) != files:
         return (f"step {index} lists frame files {_short(list(record.frame_files))}, not the "
@@ -181,6 +198,28 @@ def check_step(rec: Mapping[str, Any], header: Mapping[str, Any]) -> str | None:
     if record.frame_digests is not None and set(record.frame_digests) != files:
         return f"step {index}'s frame hashes do not cover its {len(files)} frame files"
     return None
+
+
+#: No marker of a robot on a bench is this far from its base: a position beyond it is corrupt.
+MAX_POSITION_MM = 1e5
+
+
+def _implausible(position: Sequence[float] | None, axis: Sequence[float] | None) -> str | None:
+    """Why a found marker's pose cannot be a measurement (None: it can)."""
+    if position is None or not all(math.isfinite(v) and abs(v) <= MAX_POSITION_MM for v in position):
+        return f"position {_short(position)} mm is not a place near the robot"
+    if axis is None or not all(math.isfinite(v) for v in axis) or \
+            not 0.9 <= math.sqrt(sum(v * v for v in axis)) <= 1.1:
+        return f"axis {_short(axis)} is not a unit vector"
+    return None
+
+
+def _truth_ok(truth: Any) -> bool:
+    markers = truth.get("markers") if isinstance(truth, dict) else None
+    return isinstance(markers, list) and all(
+        isinstance(m, dict) and isinstance(m.get("position_mm"), list) and len(m["position_mm"]) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in m["position_mm"])
+        for m in markers)
 
 
 def _set_aside_event(rec: Mapping[str, Any]) -> tuple[set[int], set[int]] | None:

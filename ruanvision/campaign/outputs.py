@@ -22,7 +22,7 @@ from typing import Any
 
 from ..errors import CampaignError
 from .documents import CapturedFrame, Document, Event, Measurement, Plan
-from .folder import digest, frame_problem, fsync_dir, read_frame
+from .folder import digest, frame_problem, fsync_dir, read_frame, staging_path
 from .journal import JOURNAL_NAME, Journal
 from .records import StepRecord
 
@@ -76,8 +76,8 @@ def check_frames(folder: Path, record: StepRecord, cameras: Sequence[str]) -> tu
         images = {}
         for cam in cameras:
             name = frame_file(cam, k)
-            data = read_frame(where / name)
             expected = record.frame_digests.get(name) if record.frame_digests is not None else None
+            data = read_frame(where / name, expected.get("bytes") if expected else None)
             why = frame_problem(data, expected)
             if why is not None or data is None:
                 problems.append(FrameProblem(record.index, record.config, cam, k, where / name,
@@ -97,10 +97,14 @@ def load_jpegs(folder: Path, record: StepRecord, cameras: Sequence[str]) -> list
 
 
 def write_durably(path: Path, data: bytes) -> None:
-    with open(path, "wb") as fh:
+    """``path`` holds ``data``, synced; written beside and renamed in, so that whatever lay
+    there (a frame of a step that was never committed, even a FIFO) is replaced whole."""
+    new = staging_path(path)
+    with open(new, "wb") as fh:
         fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
+    os.replace(new, path)
 
 
 class JournalWriter:

@@ -156,7 +156,8 @@ class RecordingWriter:
         self.rec.log("log", rr.TextLog(text, level=level))
 
     def log_settle(self, t_wall: float, movement_mm: float) -> None:
-        self.rec.set_time("capture_time", timestamp=t_wall)
+        if np.isfinite(t_wall):
+            self.rec.set_time("capture_time", timestamp=t_wall)
         if np.isfinite(movement_mm):
             self.rec.log("plots/settle_mm", rr.Scalars([movement_mm]))
 
@@ -167,7 +168,8 @@ class RecordingWriter:
         names = self.rig.marker_names
         rec.set_time("step", sequence=index)
         rec.set_time("frame", sequence=self._frame)
-        rec.set_time("capture_time", timestamp=frame.wall_time)
+        if np.isfinite(frame.wall_time):  # unknown in a record that lost it: the frame still shows
+            rec.set_time("capture_time", timestamp=frame.wall_time)
         self._frame += 1
         for cam_name, data in jpegs.items():
             rec.log(f"world/cameras/{cam_name}/image",

@@ -13,12 +13,13 @@ The repairs (applied by :func:`apply`, only after everything checked):
   with them; ``set_aside_lines`` sets aside lines whose step cannot be read.
 - ``recover``: a missing or corrupt frame is written back from a recording's
   copy (``campaign.rrd``, or one kept aside in ``kept/``) when that copy's
-  SHA-256 is the committed frame's.
+  SHA-256 is the committed frame's; what lay in its place goes to ``kept/``.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,17 +189,19 @@ def recording_frames(path: Path, steps: Iterable[int],
     wanted = set(steps)
     by_step: dict[int, dict[int, dict[str, bytes]]] = {}
     content = [IMAGE_ENTITY.format(camera=c) for c in cameras]
-    try:
-        for entity, row in iter_rows(path, content, components="EncodedImage:blob"):
-            if "step" not in row or "frame" not in row or "EncodedImage:blob" not in row:
-                continue
-            step = int(row["step"])
-            if step in wanted:
-                cam = entity.strip("/").split("/")[2]
-                by_step.setdefault(step, {}).setdefault(int(row["frame"]), {})[cam] = \
-                    blob_bytes(row["EncodedImage:blob"])
-    except RecordingError:
-        pass  # what was read before the damage is still good (and each copy is checked)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a killed run's recording has no footer: read anyway
+        try:
+            for entity, row in iter_rows(path, content, components="EncodedImage:blob"):
+                if "step" not in row or "frame" not in row or "EncodedImage:blob" not in row:
+                    continue
+                step = int(row["step"])
+                if step in wanted:
+                    cam = entity.strip("/").split("/")[2]
+                    by_step.setdefault(step, {}).setdefault(int(row["frame"]), {})[cam] = \
+                        blob_bytes(row["EncodedImage:blob"])
+        except RecordingError:
+            pass  # what was read before the damage is still good (and each copy is checked)
     out = {}
     for step, frames in by_step.items():
         for k, f in enumerate(sorted(frames)):  # the recording's frame counter runs on: reindex
@@ -219,8 +222,14 @@ def apply(checked: Checked) -> JournalContents:
     for where in checked.move_aside:
         keep_aside(folder, where, stamp)
     for problem, data, _source in checked.recover:
-        problem.path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(problem.path, data)
+        if problem.path.exists() or problem.path.is_symlink():
+            keep_aside(folder, problem.path, stamp)  # what lay there (corrupt) is kept, not deleted
+        try:
+            problem.path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomically(problem.path, data)
+        except OSError as exc:
+            raise CampaignError(f"{problem.path}: cannot write the recovered frame "
+                                f"({exc.strerror or exc})") from exc
     contents = read_journal(path)
     checked.campaign.done = contents.done
     return contents
@@ -249,6 +258,8 @@ def verify_folder(folder: Path) -> list[str]:
         problems += [str(p) for p in check_frames(folder, record, rig.camera_names)[1]]
         rows_expected[record.index] = len(record.frames) * len(rig.marker_names)
     try:
+        if not (folder / MEASUREMENTS_NAME).exists() and not contents.steps:
+            raise FileNotFoundError  # a campaign stopped before its first rebuild: nothing to hold
         with open(folder / MEASUREMENTS_NAME, newline="", encoding="utf-8") as fh:
             rows: dict[int, int] = {}
             for row in csv.DictReader(fh):
@@ -256,11 +267,15 @@ def verify_folder(folder: Path) -> list[str]:
         if {k: v for k, v in rows_expected.items() if v} != rows:
             problems.append(f"{MEASUREMENTS_NAME}: rows per step {rows} are not the journal's "
                             f"{rows_expected}")
+    except FileNotFoundError:
+        if contents.steps:
+            problems.append(f"{MEASUREMENTS_NAME}: missing")
     except (OSError, ValueError, KeyError) as exc:
         problems.append(f"{MEASUREMENTS_NAME}: cannot be read ({exc})")
     old = read_old_recording(folder / RECORDING_NAME)
     if old is None:
-        problems.append(f"{RECORDING_NAME}: missing")
+        if contents.steps:
+            problems.append(f"{RECORDING_NAME}: missing")
     else:
         if old.recording_id != contents.header.get("recording_id"):
             problems.append(f"{RECORDING_NAME}: recording id {old.recording_id} is not the journal's")

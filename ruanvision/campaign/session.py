@@ -15,7 +15,8 @@ import dataclasses
 import json
 import re
 import uuid
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -23,7 +24,7 @@ from typing import Any
 
 from ..clock import Clock
 from ..configs import Configuration, parse_configurations
-from ..errors import CampaignError, CampaignExists, DriverError, RecordingError
+from ..errors import CampaignError, CampaignExists, DriverError, RecordingError, RuanvisionError
 from ..hardware.cameras import CameraSource
 from ..hardware.driver import SpringDriver
 from ..rig import Rig, parse_rig
@@ -154,9 +155,9 @@ def from_header(header: dict[str, Any], where: str) -> tuple[Rig, Plan]:
         steps = tuple(Step.from_dict(d, rig.robot.n_segments, settings) for d in header["plan"])
     except KeyError as exc:
         raise CampaignError(f"{where}: the campaign record lacks {exc}") from None
-    except (TypeError, ValueError, AttributeError) as exc:
+    except (TypeError, ValueError, AttributeError, RecursionError) as exc:
         raise CampaignError(f"{where}: the campaign record's plan is malformed "
-                            f"({type(exc).__name__}: {exc})") from None
+                            f"({type(exc).__name__}: {str(exc)[:200]})") from None
     if list(rig.marker_names) != list(header.get("markers", rig.marker_names)) or \
             list(rig.camera_names) != list(header.get("cameras", rig.camera_names)):
         raise CampaignError(f"{where}: the campaign record's markers and cameras are not its rig "
@@ -204,6 +205,8 @@ def read_old_recording(path: Path) -> OldRecording | None:
 
     if not path.exists() and not path.is_symlink():
         return None
+    if not path.is_file():  # a FIFO would block the read, a folder cannot be one
+        return OldRecording(None, {}, False, "is not a regular file")
     try:
         with open(path, "rb") as fh:
             head = fh.read(4)
@@ -214,20 +217,38 @@ def read_old_recording(path: Path) -> OldRecording | None:
     rec_id: str | None = None
     steps: dict[int, dict[str, Any]] = {}
     try:
-        for entity, row in iter_rows(path, [f"/{CAMPAIGN_ENTITY}", f"/{STEPS_ENTITY}"]):
+        with warnings.catch_warnings():
+            # The SDK warns about a file without a footer (a killed run's): said below if it matters.
+            warnings.simplefilter("ignore")
+            rows = list(_rows_until_damage(iter_rows(path, [f"/{CAMPAIGN_ENTITY}", f"/{STEPS_ENTITY}"])))
+        for item in rows:
+            if isinstance(item, RecordingError):
+                break
+            entity, row = item
             try:
                 if entity.strip("/") == CAMPAIGN_ENTITY and "header" in row and rec_id is None:
                     rec_id = str(json.loads(row["header"][0]).get("recording_id"))
                 elif "record" in row:
                     record = json.loads(row["record"][0])
                     steps[int(record["index"])] = record
-            except (ValueError, TypeError, KeyError, AttributeError):
+            except (ValueError, TypeError, KeyError, AttributeError, RecursionError):
                 return OldRecording(rec_id, steps, False, "holds a damaged record")
-    except RecordingError as exc:
+    except RecordingError as exc:  # raised before any row was read
+        return OldRecording(None, {}, False, f"cannot be read ({exc})")
+    if rows and isinstance(rows[-1], RecordingError):
         # A killed run leaves its last message cut short: nothing lies beyond it.
-        tail = "exceeds file size" in str(exc)
-        return OldRecording(rec_id, steps, tail, "" if tail else f"cannot be read to its end ({exc})")
+        damage = rows[-1]
+        tail = "exceeds file size" in str(damage)
+        return OldRecording(rec_id, steps, tail, "" if tail else f"cannot be read to its end ({damage})")
     return OldRecording(rec_id, steps, True)
+
+
+def _rows_until_damage(rows: Iterator[tuple[str, dict[str, Any]]]) -> Iterator[Any]:
+    """The rows, then the :class:`RecordingError` that stopped them (if one did)."""
+    try:
+        yield from rows
+    except RecordingError as exc:
+        yield exc
 
 
 def check_recording_identity(campaign: Campaign, old: OldRecording | None, path: Path) -> None:
@@ -261,8 +282,11 @@ def rebuild_outputs(campaign: Campaign, contents: JournalContents,
     check_recording_identity(campaign, old, rrd)
     recording = RerunRecording(staging_path(rrd), campaign.rig)
     table = MeasurementsTable(staging_path(table_path))
+    at: list[int] = []  # the step being replayed, to name it if its record breaks the rebuild
 
     def emit(doc: Document) -> None:
+        if isinstance(doc, CapturedFrame | Measurement):
+            at[:] = [doc.index if isinstance(doc, CapturedFrame) else doc.record.index]
         recording(doc)
         table(doc)
 
@@ -277,6 +301,13 @@ def rebuild_outputs(campaign: Campaign, contents: JournalContents,
         if isinstance(exc, OSError):
             raise CampaignError(f"{folder}: cannot rebuild {RECORDING_NAME} and {MEASUREMENTS_NAME} "
                                 f"({exc.strerror or exc}); nothing was changed") from exc
+        if isinstance(exc, Exception) and not isinstance(exc, RuanvisionError) and at:
+            # A record that passed the journal's checks and still breaks a writer is damaged.
+            raise CampaignError(
+                f"{folder / JOURNAL_NAME}:{contents.step_lines.get(at[0], '?')}: step {at[0]}'s record "
+                f"cannot be shown ({type(exc).__name__}: {str(exc)[:120]}); nothing was changed; "
+                f"measure it again with: ruanvision campaign --resume {folder} --remeasure-steps "
+                f"{at[0]}") from exc
         raise
     keep = None
     if old is not None:

@@ -308,6 +308,14 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
               f"{camp.folder}; continue with: ruanvision campaign --resume {camp.folder}",
               file=sys.stderr)
         return 1
+    except OSError as exc:
+        # The folder failed under the run (a full disk, a folder removed): the journal is whole.
+        bar.close()
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ruanvision: campaign stopped: cannot write {where}{exc.strerror or exc}; "
+              f"{_springs(camp)}; the completed steps are in {camp.folder}; continue, once that "
+              f"is fixed, with: ruanvision campaign --resume {camp.folder}", file=sys.stderr)
+        return 1
     except (KeyboardInterrupt, Terminated) as exc:
         bar.close()
         print(f"ruanvision: campaign stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
