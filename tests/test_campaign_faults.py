@@ -53,31 +53,34 @@ def take_lock(d: Path, command: str):
 
 
 class NoisyCameraSource(BlankCameraSource):
-    """Frames of 8x8 noise: every campaign's frames differ, as real ones do."""
+    """Frames of noise (8x8, or a noisy corner on black frames of the rig's size): every
+    campaign's frames differ, as real ones do."""
 
-    def __init__(self, rig, robot, clock):
-        super().__init__(rig, robot, clock)
+    def __init__(self, rig, robot, clock, full_size=False):
+        super().__init__(rig, robot, clock, full_size=full_size)
         self.rng = np.random.default_rng()
 
     def grab(self):
         frames = super().grab()
-        for name in frames.images:
-            frames.images[name] = self.rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
+        for name, img in frames.images.items():
+            img = img.copy()
+            img[:8, :8] = self.rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
+            frames.images[name] = img
         return frames
 
 
-def fake_hardware(rig, **driver_kw):
+def fake_hardware(rig, full_size=False, **driver_kw):
     clock = ManualClock()
     robot = SimRobot(rig)
-    source = NoisyCameraSource(rig, robot, clock)
+    source = NoisyCameraSource(rig, robot, clock, full_size)
     driver = FakeDriver(robot, clock, n_segments=rig.robot.n_segments, **driver_kw)
     return session.Hardware(driver=driver, cameras=source, tracker=TruthTracker(source, rig), clock=clock,
                             description={"driver": "fake", "cameras": "blank"}, close=driver.close)
 
 
-def make_campaign(folder: Path, rig, configs=CONFIGS, unplug_at=None) -> Path:
+def make_campaign(folder: Path, rig, configs=CONFIGS, unplug_at=None, full_size=False) -> Path:
     camp = session.create(folder, rig, build_plan(rig.robot.n_segments, rig.campaign, configs), {})
-    hw = fake_hardware(rig, unplug_at=unplug_at)
+    hw = fake_hardware(rig, full_size, unplug_at=unplug_at)
     try:
         session.run(camp, hw, check_rest=False)
     except Exception:
@@ -96,6 +99,8 @@ def templates(tmp_path_factory, sim_rig, sim3_rig):
                                [Configuration.parse(c) for c in ("0/0/0", "A/0/0", "0/BC/0", "B/0/0")]),
         # for real processes: one frame a step, one step of two left to measure
         "short": make_campaign(root / "short", rig_with_frames(sim_rig, 1), CONFIGS[:2], unplug_at=2),
+        # frames of the rig's size, for reprocess (which checks them against the rig)
+        "full": make_campaign(root / "full", rig_with_frames(sim_rig, 1), CONFIGS[:3], full_size=True),
     }
 
 
@@ -316,7 +321,7 @@ def test_reprocess_names_the_step_and_camera_of_a_corrupt_frame(folder, tmp_path
     from ruanvision.review.rrd import open_recording
     from tests.campaign_fakes import TruthTracker as Tracker
 
-    d = folder()
+    d = folder("full")
     _zero(d / "frames" / "step-0002" / "front-0.jpg")
     camp, contents = session.load(d)
     # What the old code did: rebuild the recording from the frames on disk, unchecked.
@@ -332,7 +337,7 @@ def test_reprocess_names_the_step_and_camera_of_a_corrupt_frame(folder, tmp_path
     source.grab()
     with open_recording(bad) as opened:
         result = rp.reprocess(opened, tmp_path / "re", tracker_factory=lambda rig: Tracker(source, rig))
-    assert result.steps == 3
+    assert result.steps == 2
     assert result.skipped == ((2, "camera front frame 0 in the recording: its SHA-256 is not the "
                                    "committed frame's"),)
 
@@ -492,7 +497,7 @@ def test_reprocess_skips_a_step_whose_record_in_the_recording_is_damaged(folder,
     from ruanvision.review import reprocess as rp
     from ruanvision.review.rrd import open_recording
 
-    d = folder()
+    d = folder("full")
     source = BlankCameraSource(sim_rig, SimRobot(sim_rig), ManualClock())
     source.grab()
     with open_recording(d / "campaign.rrd") as opened:
@@ -505,7 +510,7 @@ def test_reprocess_skips_a_step_whose_record_in_the_recording_is_damaged(folder,
                                   tracker_factory=lambda rig: TruthTracker(source, rig))
         finally:
             rp.campaign_source = original
-    assert result.steps == 3
+    assert result.steps == 2
     assert result.skipped[0][0] == 1 and "its record is damaged: step 1 is recorded as configuration 'B/0'" \
         in result.skipped[0][1]
 

@@ -85,20 +85,6 @@ def recording_disabled(path: Path | str) -> str:
             "again")
 
 
-def check_recording_enabled(path: Path | str) -> None:
-    """Refuse to start a run whose recording the environment switches off (``RERUN=off``).
-
-    Why refuse rather than write it anyway: the switch is the user's, and Rerun's own;
-    overriding it would surprise, and running without the file would leave a campaign
-    folder without the recording its summary names and the rebuild on resume would
-    need. Checked before anything is written.
-    """
-    # As the SDK reads its switch (case aside): a throwaway stream would tell too, but warns
-    # on the way out.
-    if os.environ.get("RERUN", "").lower() in ("0", "false", "off"):
-        raise CampaignError(recording_disabled(path))
-
-
 def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
     return [m.color_rgb for m in rig.markers]
 

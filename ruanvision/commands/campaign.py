@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import time
@@ -19,11 +20,11 @@ from ..campaign.documents import Document, Stage, StepEnded, StepStarted
 from ..campaign.journal import JOURNAL_NAME, JournalContents, read_journal
 from ..campaign.outputs import MEASUREMENTS_NAME
 from ..campaign.plan import Plan, build_plan, format_duration
-from ..campaign.recording import RECORDING_NAME, check_recording_enabled
+from ..campaign.recording import RECORDING_NAME
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
-from . import add_rig_argument, device_spec, parse_assignments
+from . import USER_OS_ERRORS, add_rig_argument, device_spec, parse_assignments, require_recording
 
 EXIT_TERMINATED = 143
 
@@ -35,7 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "segments): switch the springs, wait for the body to settle, capture and "
                     "track both cameras, release and cool. Everything is written as it goes to "
                     "the campaign folder: journal.jsonl, frames/, campaign.rrd, measurements.csv. "
-                    "With no arguments it runs the 49 configurations on the simulated rig.")
+                    "With no arguments it runs the 49 configurations on the simulated rig. A rig "
+                    "with errors in `ruanvision rig check` is refused, its warnings printed. With "
+                    "RERUN=off (0, false) in the environment, which stops the Rerun SDK from "
+                    "writing, it refuses to run: the recording is part of the campaign's record.")
     add_rig_argument(p)
     g = p.add_argument_group("what to measure")
     g.add_argument("--configs", metavar="LIST", help="comma-separated configurations, e.g. A/0,AB/C "
@@ -147,6 +151,21 @@ def step_list(text: str) -> list[int]:
     return sorted(set(out))
 
 
+def _check_writable(folder: Path) -> None:
+    """A campaign folder that resuming can add to: itself and its journal writable.
+
+    Checked before anything runs, so that a read-only copy (a colleague's, an archive)
+    gets one line instead of failing on its first write.
+    """
+    journal = folder / "journal.jsonl"
+    for path in (folder, journal):
+        if path.exists() and not os.access(path, os.W_OK):
+            raise CampaignError(f"{path}: not writable (permission denied): --resume adds to the "
+                                "journal and rebuilds campaign.rrd and measurements.csv in the "
+                                "folder; check its permissions (ls -l), or copy the folder where "
+                                "you may write and resume the copy")
+
+
 def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
     """Driver, cameras, tracker and clock, as the rig and the flags say."""
     port = args.port or rig.driver.port
@@ -193,7 +212,7 @@ def run_campaign(args: argparse.Namespace) -> int:
             camp, resumed = session.load(args.resume)
             _dry_run(args, camp.rig, camp.plan, start=len(resumed.done))
         else:
-            rig = resolve_rig(args.rig)
+            rig = _workable_rig(args)
             _dry_run(args, rig, _plan_from_args(rig, args), start=0)
         return 0
     if args.resume is not None:
@@ -202,7 +221,10 @@ def run_campaign(args: argparse.Namespace) -> int:
             raise CampaignError(f"{folder}: no such campaign folder" if not folder.exists()
                                 else f"{folder}: not a folder (give the campaign folder, which "
                                      "holds journal.jsonl)")
-        check_recording_enabled(folder / RECORDING_NAME)
+        _check_writable(folder)
+        # A campaign's recording is part of its record (frames, layout, what review and
+        # reprocess read): a resume would rebuild it empty.
+        require_recording(f"{folder / RECORDING_NAME}, part of the campaign's record,")
         with campaign_folder.lock(folder, "campaign --resume"):
             campaign_folder.remove_stale_staging(folder)
             checked = repair.check_resume(folder, remeasure=args.remeasure_steps,
@@ -218,10 +240,10 @@ def run_campaign(args: argparse.Namespace) -> int:
                 hardware.close()
                 raise
             return _finish(args, camp, hardware, resumed)
-    rig = resolve_rig(args.rig)
+    rig = _workable_rig(args)
     plan = _plan_from_args(rig, args)
     folder = args.out if args.out is not None else session.default_folder(rig)
-    check_recording_enabled(folder / RECORDING_NAME)
+    require_recording(f"{folder / RECORDING_NAME}, part of the campaign's record,")
     created = not folder.exists()
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -248,6 +270,16 @@ def run_campaign(args: argparse.Namespace) -> int:
                     folder.rmdir()
             raise
         return _finish(args, camp, hardware, None)
+
+
+def _workable_rig(args: argparse.Namespace) -> Rig:
+    """The rig of a new campaign: refused with its errors in ``rig check``, warnings printed."""
+    from ..rigcheck import require_workable
+
+    rig = resolve_rig(args.rig)
+    for finding in require_workable(rig):  # errors raise; the warnings are worth a look
+        print(f"ruanvision: warning: {finding.line(rig.source)}", file=sys.stderr)
+    return rig
 
 
 def _open_checked(rig: Rig, plan: Plan, args: argparse.Namespace) -> session.Hardware:
@@ -309,7 +341,9 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
               file=sys.stderr)
         return 1
     except OSError as exc:
-        # The folder failed under the run (a full disk, a folder removed): the journal is whole.
+        if isinstance(exc, USER_OS_ERRORS):
+            raise  # a file the system refuses: the command line's one line, exit 2
+        # The machine failed under the run (a full disk, an I/O error): the journal is whole.
         bar.close()
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"ruanvision: campaign stopped: cannot write {where}{exc.strerror or exc}; "

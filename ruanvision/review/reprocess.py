@@ -40,9 +40,10 @@ from ..campaign.outputs import MEASUREMENTS_NAME, JournalWriter, frame_file, fra
 from ..campaign.plan import Plan
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.records import Attempt, FrameRecord, StepRecord
-from ..campaign.runner import FrameTracker, decode_jpeg, with_digests
-from ..errors import CampaignError, RecordingError, TrackingError
+from ..campaign.runner import FrameTracker, with_digests
+from ..errors import InputError, RecordingError, TrackingError
 from ..hardware.cameras import Frames
+from ..inputs import decode_image
 from ..rig import Rig
 from .rrd import (
     OpenedRecording,
@@ -295,7 +296,7 @@ def _reprocess(opened: OpenedRecording, out: Path, source: CampaignSource, rig: 
             if bad is not None:
                 skipped.append((index, bad))
                 continue
-            record, backbone = _retrack(rig, tracker, original, jpegs, limit)
+            record, backbone = _retrack(rig, tracker, original, jpegs, limit, str(opened.source))
             for frame, images in zip(record.frames, jpegs, strict=True):
                 bus(CapturedFrame(record.index, frame, images))
             bus(Measurement(record, backbone))
@@ -341,14 +342,12 @@ def _frame_problem(original: Mapping[str, Any], jpegs: Sequence[Mapping[str, byt
 
 def _retrack(rig: Rig, tracker: FrameTracker, original: Mapping[str, Any],
              jpegs: Sequence[Mapping[str, bytes]],
-             max_reprojection_px: float) -> tuple[StepRecord, np.ndarray | None]:
+             max_reprojection_px: float, source: str) -> tuple[StepRecord, np.ndarray | None]:
     """A step record like the runner's, from ``tracker`` on the step's kept JPEGs."""
     frames = []
     for k, (images, kept) in enumerate(zip(jpegs, original["frames"], strict=True)):
-        try:
-            decoded = {cam: decode_jpeg(data) for cam, data in images.items()}
-        except CampaignError as exc:
-            raise CampaignError(f"step {original['index']} frame {k}: {exc}") from exc
+        decoded = {cam: _decode(data, rig, cam, f"{source}: step {original['index']}, camera {cam}, "
+                                                f"frame {k}") for cam, data in images.items()}
         shot = Frames(decoded, float(kept.get("t_s", math.nan)), float(kept.get("wall_time", 0.0)))
         try:
             result = tracker.track(decoded)
@@ -370,3 +369,11 @@ def _retrack(rig: Rig, tracker: FrameTracker, original: Mapping[str, Any],
                      "time": original.get("time")}),
         [CapturedFrame(int(original["index"]), f, images) for f, images in zip(frames, jpegs, strict=True)])
     return record, backbone
+
+
+def _decode(data: bytes, rig: Rig, camera: str, where: str) -> np.ndarray:
+    """A kept frame, its header checked before decoding; RecordingError naming the step and camera."""
+    try:
+        return decode_image(data, where, expected_px=rig.camera(camera).size_px)
+    except InputError as exc:
+        raise RecordingError(f"{exc}: the recording's copy of this frame is damaged") from None
