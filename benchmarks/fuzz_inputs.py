@@ -1,4 +1,4 @@
-"""Fuzz the commands' inputs: mutated rig files, images and recordings, and non-regular files.
+"""Fuzz the commands' inputs: mutated rig files, images, recordings and campaign folders.
 
     python benchmarks/fuzz_inputs.py [--cases 10000] [--seed 1] [--subprocess 40] [--only NAMES]
                                      [--keep DIR]
@@ -13,18 +13,21 @@ the real exit status. Per target it prints, all of which must be 0:
 - hangs: a case that ran over 30 s (in-process: interrupted by SIGALRM);
 - bad exits: an exit status other than 0, 1 or 2;
 - unclear errors: a failing case whose stderr is empty or has a line that is not
-  ``ruanvision: ...`` / ``note: ...`` (one line per problem, naming the file).
+  ``ruanvision: ...`` / ``note: ...`` (one line per problem, naming the file);
+- changed: campaign folders whose completed measurements changed (a step whose
+  journal line and frames the mutation left intact lost either), or that a
+  command which refused (exit 2) changed at all.
 
 Targets (``TARGETS``): rig check, campaign --dry-run and track on mutated rig files
 (byte and token mutations of the shipped rigs and the spec example); track on
 mutated images (truncated, bit-flipped, header-edited PNG/JPEG/BMP/TIFF/WebP,
 headers claiming 60000x60000, FIFOs, folders, devices, sparse giants); review
---summary and reprocess on mutated recordings. A target is a name, a share of
---cases and a ``make(rng, folder) -> argv`` that writes one case, with an optional
-``check(folder)`` run afterwards that returns a complaint (for targets that must
-leave files unchanged: campaign --resume and dataset on mutated journals and
-frames are meant to be added that way, each with a check that the completed
-measurements are intact).
+--summary and reprocess on mutated recordings; campaign --resume (on the fake
+driver and frames of the tests, in-process only), campaign --resume --dry-run and
+dataset on mutated campaign folders (journal lines, frames, recordings:
+``benchmarks/campaign_mutations.py``). A target is a name, a share of --cases and a
+``make(rng, folder) -> argv`` that writes one case, with an optional
+``check(folder, exit_status)`` run afterwards that returns a complaint.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from types import FrameType
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import campaign_mutations  # beside this file
 import cv2
 
 from ruanvision.cli import main
@@ -70,6 +74,7 @@ class Bases:
     side_png: Path
     recording: bytes
     folder: Path
+    campaigns: campaign_mutations.Bases
 
 
 def make_bases(folder: Path) -> Bases:
@@ -84,7 +89,8 @@ def make_bases(folder: Path) -> Bases:
         ok, buf = cv2.imencode(ext, front, params)
         if ok:
             images[ext[1:]] = buf.tobytes()
-    return Bases(rigs, images, views / "side.png", RECORDING.read_bytes(), folder)
+    return Bases(rigs, images, views / "side.png", RECORDING.read_bytes(), folder,
+                 campaign_mutations.make_bases(folder / "campaigns"))
 
 
 # -- byte mutations -----------------------------------------------------------------------
@@ -295,7 +301,8 @@ class Target:
     name: str
     share: float  # of --cases
     make: Make
-    check: Callable[[Path], str | None] | None = field(default=None)
+    check: Callable[[Path, int], str | None] | None = field(default=None)
+    subprocess: bool = True  # also in the sample run as real processes (it needs no hardware)
 
 
 def _rig_file(rng: random.Random, bases: Bases, folder: Path) -> Path:
@@ -345,6 +352,22 @@ def reprocess(rng: random.Random, bases: Bases, folder: Path) -> list[str]:
             "--no-progress"]
 
 
+def campaign_resume(rng: random.Random, bases: Bases, folder: Path) -> list[str]:
+    campaign_mutations.use_fake_hardware()
+    case = campaign_mutations.make_case(rng, bases.campaigns, folder)
+    return ["campaign", "--resume", str(case), "--no-progress", "--no-rest-check",
+            *(["--recover-frames"] if rng.random() < 0.2 else [])]
+
+
+def campaign_resume_dry(rng: random.Random, bases: Bases, folder: Path) -> list[str]:
+    return ["campaign", "--resume", str(campaign_mutations.make_case(rng, bases.campaigns, folder)),
+            "--dry-run"]
+
+
+def dataset(rng: random.Random, bases: Bases, folder: Path) -> list[str]:
+    return ["dataset", str(campaign_mutations.make_case(rng, bases.campaigns, folder))]
+
+
 TARGETS = [
     Target("rig check", 0.40, rig_check),
     Target("campaign --dry-run", 0.10, campaign_dry_run),
@@ -352,6 +375,9 @@ TARGETS = [
     Target("track (image)", 0.33, track_image),
     Target("review", 0.05, review),
     Target("reprocess", 0.02, reprocess),
+    Target("campaign --resume", 0.20, campaign_resume, campaign_mutations.check, subprocess=False),
+    Target("campaign --resume --dry-run", 0.02, campaign_resume_dry, campaign_mutations.check),
+    Target("dataset", 0.13, dataset, campaign_mutations.check),
 ]
 
 
@@ -441,7 +467,7 @@ def fuzz(targets: list[Target], counts: dict[str, int], seed: int, bases: Bases,
                 elif unclear_error(code, err):
                     tally.unclear += 1
                     bad = f"unclear error output: {err.strip()[:200]!r}"
-                elif t.check is not None and (complaint := t.check(folder)):
+                elif t.check is not None and (complaint := t.check(folder, code)):
                     tally.complaints += 1
                     bad = complaint
             if bad:
@@ -462,7 +488,10 @@ def _remove(folder: Path) -> None:
 
 def sample_subprocesses(targets: list[Target], n: int, seed: int, bases: Bases,
                         root: Path) -> dict[str, Tally]:
+    targets = [t for t in targets if t.subprocess]
     tallies = {t.name: Tally() for t in targets}
+    if not targets:
+        return tallies
     weights = [t.share for t in targets]
     rng = random.Random(f"{seed}:subprocess")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -492,26 +521,29 @@ def sample_subprocesses(targets: list[Target], n: int, seed: int, bases: Bases,
         elif unclear_error(done.returncode, done.stderr):
             tally.unclear += 1
             tally.note(f"case {i}: unclear error output: {done.stderr.strip()[:200]!r}")
+        elif t.check is not None and (complaint := t.check(folder, done.returncode)):
+            tally.complaints += 1
+            tally.note(f"case {i}: {complaint}")
         _remove(folder)
     return tallies
 
 
 def report(title: str, tallies: dict[str, Tally]) -> int:
     print(f"\n{title}")
-    print(f"{'target':22s} {'cases':>6s} {'exit 0/1/2':>15s} {'tracebacks':>10s} {'hangs':>6s} "
-          f"{'bad exits':>9s} {'unclear':>7s} {'ms/case':>8s}")
+    print(f"{'target':28s} {'cases':>6s} {'exit 0/1/2':>15s} {'tracebacks':>10s} {'hangs':>6s} "
+          f"{'bad exits':>9s} {'unclear':>7s} {'changed':>7s} {'ms/case':>8s}")
     failures = 0
     for name, t in tallies.items():
         if not t.cases:
             continue
         exits = "/".join(str(t.exits.get(c, 0)) for c in (0, 1, 2))
-        print(f"{name:22s} {t.cases:6d} {exits:>15s} {t.tracebacks:10d} {t.hangs:6d} {t.bad_exits:9d} "
-              f"{t.unclear:7d} {1000 * t.seconds / max(t.cases, 1):8.0f}")
+        print(f"{name:28s} {t.cases:6d} {exits:>15s} {t.tracebacks:10d} {t.hangs:6d} {t.bad_exits:9d} "
+              f"{t.unclear:7d} {t.complaints:7d} {1000 * t.seconds / max(t.cases, 1):8.0f}")
         for ex in t.examples:
             print(f"    {ex}")
         failures += t.tracebacks + t.hangs + t.bad_exits + t.unclear + t.complaints
     total = sum(t.cases for t in tallies.values())
-    print(f"{'all':22s} {total:6d}  failures: {failures}")
+    print(f"{'all':28s} {total:6d}  failures: {failures}")
     return failures
 
 
