@@ -88,6 +88,9 @@ def test_sigterm_stops_with_springs_off_and_the_campaign_resumes(tmp_path):
     contents = read_journal(out / "journal.jsonl")
     assert 1 <= len(contents.steps) < 5
     assert contents.events[-1]["kind"] == "interrupted"
+    # the board's own word that the springs are off, journalled with the stop
+    proof = contents.events[-1]["springs_off"]
+    assert proof["confirmed_by"] == "board" and proof["on_mask"] == 0
     done = subprocess.run([*cmd[:3], "campaign", "--resume", str(out), "--no-progress", "--json"],
                           capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr

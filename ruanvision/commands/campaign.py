@@ -39,7 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "With no arguments it runs the 49 configurations on the simulated rig. A rig "
                     "with errors in `ruanvision rig check` is refused, its warnings printed. With "
                     "RERUN=off (0, false) in the environment, which stops the Rerun SDK from "
-                    "writing, it refuses to run: the recording is part of the campaign's record.")
+                    "writing, it refuses to run: the recording is part of the campaign's record. "
+                    "One run writes to a campaign folder at a time (a lock in the folder; a second "
+                    "one is told the first one's PID), derived files are swapped in only once whole, "
+                    "and every stop is journalled with the proof that the springs are off (the "
+                    "board's STATUS after OFF, or its watchdog's time where the link is gone).")
     add_rig_argument(p)
     g = p.add_argument_group("what to measure")
     g.add_argument("--configs", metavar="LIST", help="comma-separated configurations, e.g. A/0,AB/C "

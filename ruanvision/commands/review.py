@@ -62,7 +62,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "then print how the measurements changed per configuration. The campaign's plan and "
                     "settings come from the recording (or, for older recordings, the journal.jsonl "
                     "beside it). It refuses to run with RERUN=off in the environment, which would "
-                    "leave the new folder without its campaign.rrd.")
+                    "leave the new folder without its campaign.rrd. A step whose frames in the "
+                    "recording are not the ones its record committed (their SHA-256 differs), or "
+                    "whose record is damaged, is skipped with the step, camera and frame named. The "
+                    "new folder is locked while it is written.")
     r.add_argument("recording", type=Path, metavar="RECORDING.rrd", help="the recording to re-process")
     r.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="the new campaign folder (must not hold a campaign yet)")
