@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from . import __version__
+from .commands import USER_OS_ERRORS
 from .errors import RuanvisionError
 
 #: Subcommand modules, in the order ``--help`` lists them.
@@ -38,10 +39,6 @@ COMMAND_MODULES = (
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-#: System refusals a user can fix by naming another file or folder (exit 2); others
-#: (a full disk, an I/O error) exit 1.
-_USER_OS_ERRORS = (PermissionError, FileNotFoundError, FileExistsError, NotADirectoryError,
-                   IsADirectoryError)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -123,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # put its own message: one line naming the file, not a traceback.
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"ruanvision: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return EXIT_USAGE if isinstance(exc, _USER_OS_ERRORS) else EXIT_FAILED
+        return EXIT_USAGE if isinstance(exc, USER_OS_ERRORS) else EXIT_FAILED
 
 
 if __name__ == "__main__":

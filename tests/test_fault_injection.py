@@ -42,8 +42,10 @@ def run(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, st
 
 
 def one_line(err: str) -> str:
-    """The single error line, with no traceback."""
+    """The single error line, with no traceback (notes aside: the example campaign's journal,
+    from before frame hashes, is resumed with a note that its frames cannot be verified)."""
     assert "Traceback" not in err, err
+    err = "".join(ln for ln in err.splitlines(keepends=True) if not ln.startswith("ruanvision: note: "))
     assert err.count("\n") == 1, err
     assert err.startswith("ruanvision: error: "), err
     return err.strip()

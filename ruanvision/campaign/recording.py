@@ -25,6 +25,7 @@ Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..configs import Configuration, spring_names
+from ..errors import CampaignError
 from ..geometry.camera import CameraGroup
 from ..rig import Rig
 from .documents import CapturedFrame, Document, Event, Measurement, Plan
@@ -74,6 +76,15 @@ def blueprint(rig: Rig) -> rrb.Blueprint:
     )
 
 
+def recording_disabled(path: Path | str) -> str:
+    """The one line for ``RERUN=off`` (the Rerun SDK's own switch) where a recording is part of
+    what a command writes."""
+    return (f"RERUN={os.environ.get('RERUN', '')} in the environment switches the Rerun SDK off, so "
+            f"{path} would not be written, and it is part of the campaign's record (its copy of "
+            "every frame, what review and reprocess read): unset RERUN (or set RERUN=on) and run "
+            "again")
+
+
 def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
     return [m.color_rgb for m in rig.markers]
 
@@ -91,6 +102,8 @@ class RecordingWriter:
         self.path = path
         self.rig = rig
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        if not rr.is_enabled(self.rec):
+            raise CampaignError(recording_disabled(path))
         self.rec.save(str(path), default_blueprint=blueprint(rig))
         self.rec.send_recording_name(name)
         self._frame = 0
@@ -129,7 +142,8 @@ class RecordingWriter:
         self.rec.log("log", rr.TextLog(text, level=level))
 
     def log_settle(self, t_wall: float, movement_mm: float) -> None:
-        self.rec.set_time("capture_time", timestamp=t_wall)
+        if np.isfinite(t_wall):
+            self.rec.set_time("capture_time", timestamp=t_wall)
         if np.isfinite(movement_mm):
             self.rec.log("plots/settle_mm", rr.Scalars([movement_mm]))
 
@@ -140,7 +154,8 @@ class RecordingWriter:
         names = self.rig.marker_names
         rec.set_time("step", sequence=index)
         rec.set_time("frame", sequence=self._frame)
-        rec.set_time("capture_time", timestamp=frame.wall_time)
+        if np.isfinite(frame.wall_time):  # unknown in a record that lost it: the frame still shows
+            rec.set_time("capture_time", timestamp=frame.wall_time)
         self._frame += 1
         for cam_name, data in jpegs.items():
             rec.log(f"world/cameras/{cam_name}/image",
@@ -239,6 +254,11 @@ class RerunRecording:
             writer.log_step(doc.record, doc.backbone_mm)
         elif isinstance(doc, Event):
             writer.log_text(doc.log_text, level=doc.level)
+
+    def flush(self) -> None:
+        """Everything logged so far is in the file (before it is swapped in)."""
+        if self.writer is not None:
+            self.writer.rec.flush()
 
     def close(self) -> None:
         if self.writer is not None:

@@ -94,6 +94,12 @@ def stop_on_sigterm() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+#: System refusals a user can fix by naming another file or folder (exit 2); others
+#: (a full disk, an I/O error) exit 1.
+USER_OS_ERRORS = (PermissionError, FileNotFoundError, FileExistsError, NotADirectoryError,
+                  IsADirectoryError)
+
+
 def rerun_switched_off() -> bool:
     """Whether the ``RERUN`` environment variable turns the Rerun SDK off: then every
     recording stream silently writes nothing. The values are the SDK's own (checked on
