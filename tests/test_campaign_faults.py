@@ -364,26 +364,25 @@ def test_a_journal_without_frame_hashes_still_resumes_with_a_warning(folder, fak
 
 # -- defect 5: a journal, frames or recording of another campaign ---------------------------
 
-def test_a_journal_of_another_campaign_is_refused(folder, templates, fake_cli, capsys):
+@pytest.mark.parametrize("name", ["journal.jsonl", "campaign.rrd"])
+def test_a_journal_or_recording_of_another_campaign_is_refused(name, folder, templates, fake_cli, capsys):
     d = folder()
-    shutil.copy(templates["other"] / "journal.jsonl", d / "journal.jsonl")
+    shutil.copy(templates["other"] / name, d / name)
     before = snapshot(d)
     code, _, err = resume(capsys, d)
     line = one_line_error(err)
     assert code == 2 and "not from the same campaign" in line and "nothing was changed" in line
-    (d / "campaign.rrd").unlink()  # with no recording to tell, the frames do
-    before = snapshot(d)
-    code, _, err = resume(capsys, d)
-    assert code == 2 and "none of the frames is the one the journal recorded" in one_line_error(err)
     assert snapshot(d) == before
 
 
-def test_a_recording_of_another_campaign_is_refused(folder, templates, fake_cli, capsys):
+def test_with_no_recording_to_tell_the_frames_refuse_a_journal_of_another_campaign(
+        folder, templates, fake_cli, capsys):
     d = folder()
-    shutil.copy(templates["other"] / "campaign.rrd", d / "campaign.rrd")
+    shutil.copy(templates["other"] / "journal.jsonl", d / "journal.jsonl")
+    (d / "campaign.rrd").unlink()
     before = snapshot(d)
     code, _, err = resume(capsys, d)
-    assert code == 2 and "not from the same campaign" in one_line_error(err)
+    assert code == 2 and "none of the frames is the one the journal recorded" in one_line_error(err)
     assert snapshot(d) == before
 
 
