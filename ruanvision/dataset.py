@@ -21,12 +21,18 @@ marker: ``ee_x_mm, ee_y_mm, ee_z_mm, ee_tilt_deg, ee_direction_deg``) and the
 springs to actuate (``springs`` as ``1A 2B``, and the 0/1 columns).
 
 ``failed.csv``: every failed step with its reason.
+
+Every column of the three is described, with its unit, in :data:`COLUMNS` (one
+entry per kind of column); ``COLUMNS.md`` is written beside them and
+``ruanvision dataset --describe`` prints the same. A new column needs its entry
+there (a test fails for any column written without one).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +49,7 @@ from .rig import Rig, parse_rig
 DATASET_NAME = "dataset.csv"
 MATRIX_NAME = "matrix.csv"
 FAILED_NAME = "failed.csv"
+COLUMNS_NAME = "COLUMNS.md"
 FORMATS = ("csv", "parquet", "xlsx")
 AXES = ("x", "y", "z")
 
@@ -74,6 +81,191 @@ class Dataset:
     matrix: pd.DataFrame  # matrix.csv
     failed: pd.DataFrame  # failed.csv
     end_effector: str  # the marker taken as the end effector
+
+
+# -- what every column means ------------------------------------------------------
+
+@dataclass(frozen=True)
+class Column:
+    """One kind of column: ``pattern`` and ``meaning`` may hold the placeholders
+    ``{marker}`` (a marker's name), ``{spring}`` (``1A``...), ``{k}`` (a segment,
+    1 at the base), ``{axis}`` (x, y or z) and ``{ee}`` (the end-effector marker)."""
+
+    pattern: str
+    unit: str  # "mm", "deg", "1/mm", "0/1", "count", "unit vector" or "" (text)
+    meaning: str
+
+
+#: The frame and units every file shares (the report's Definitions say the same).
+FRAME_NOTE = ("Positions and axes are in the rig's world frame: origin at the centre of the base "
+              "disc's lower face, +z down the hanging robot's rest axis, x and y horizontal, "
+              "right-handed; millimetres and degrees. An empty cell is a value that was not "
+              "measured or is undefined.")
+
+_POSE = "median over the frames of every repeat that succeeded (failed steps are left out)"
+_PHI_EMPTY = "empty where the plane is undefined (rest, or a bend under 1 deg)"
+
+#: Per file, every kind of column it holds, in the file's order.
+COLUMNS: Mapping[str, tuple[Column, ...]] = {
+    DATASET_NAME: (
+        Column("config", "", "the configuration: per segment from the base, the springs heated "
+               "(A, B, C; 0 for none), segments separated by '/', e.g. A/BC"),
+        Column("{spring}", "0/1", "1 when spring {spring} (segment, spring letter) is heated in "
+               "this configuration"),
+        Column("{marker}_{axis}_mm", "mm", f"marker {{marker}}'s position, {{axis}} coordinate: {_POSE}"),
+        Column("{marker}_axis_{axis}", "unit vector", "{axis} component of marker {marker}'s axis "
+               "(the backbone's tangent at the band, pointing away from the base): the median of "
+               "the frames' axes, normalised"),
+        Column("{marker}_tilt_deg", "deg", "angle between marker {marker}'s median axis and +z "
+               "(its direction at rest)"),
+        Column("{marker}_direction_deg", "deg", "bending direction of marker {marker}'s median axis: "
+               "atan2(axis_y, axis_x), from +x toward +y"),
+        Column("{marker}_{axis}_std_mm", "mm", "standard deviation of marker {marker}'s {axis} "
+               "coordinate over the frames of the repeats that succeeded (0 for a single frame)"),
+        Column("{marker}_spread_mm", "mm", "RMS distance of marker {marker}'s frames from its "
+               "median position"),
+        Column("{marker}_repeat_std_mm", "mm", "repeatability: RMS distance of the repeats' median "
+               "positions of marker {marker} from their mean (empty with fewer than two repeats)"),
+        Column("{marker}_n", "count", "frames marker {marker}'s medians are taken over"),
+        Column("s{k}_kappa_per_mm", "1/mm", "segment {k}'s curvature, of the piecewise-constant-"
+               "curvature (PCC) arc fitted to the median markers"),
+        Column("s{k}_phi_deg", "deg", "segment {k}'s bending plane, about its base frame's z from x "
+               f"toward y (PCC; a segment's base frame is the previous one's tip frame); {_PHI_EMPTY}"),
+        Column("s{k}_s_mm", "mm", "segment {k}'s arc length (PCC)"),
+        Column("s{k}_sin_phi", "", f"sin of s{{k}}_phi_deg; {_PHI_EMPTY}"),
+        Column("s{k}_cos_phi", "", f"cos of s{{k}}_phi_deg; {_PHI_EMPTY}"),
+        Column("s{k}_bend_deg", "deg", "angle segment {k} turns through: kappa x s"),
+        Column("s{k}_phi_defined", "0/1", "1 when segment {k}'s bending plane is defined (its bend is "
+               "at least 1 deg)"),
+        Column("status", "", "ok (every step of the configuration measured), partial (some repeats "
+               "failed), failed (none good) or not measured"),
+        Column("steps", "count", "steps of the plan that measured this configuration (its repeats)"),
+        Column("failed_steps", "count", "those of them that failed (see failed.csv)"),
+        Column("{marker}_d{axis}_mm", "mm", "displacement of marker {marker} from its position in the "
+               "rest configuration (all springs off), {axis} coordinate; empty when rest was not measured"),
+    ),
+    MATRIX_NAME: (
+        Column("config", "", "the configuration, as in dataset.csv"),
+        Column("springs", "", "the springs to heat to reach this pose, e.g. '1A 2B' ('-' for none)"),
+        Column("ee_{axis}_mm", "mm", "the end effector's position (marker {ee}, the most distal), "
+               "{axis} coordinate: as {ee}_{axis}_mm in dataset.csv"),
+        Column("ee_tilt_deg", "deg", "the end effector's tilt: angle between its axis and +z"),
+        Column("ee_direction_deg", "deg", "the end effector's bending direction, atan2(axis_y, axis_x)"),
+        Column("{spring}", "0/1", "1 when spring {spring} is heated"),
+        Column("status", "", "as in dataset.csv: ok, partial, failed or not measured"),
+    ),
+    FAILED_NAME: (
+        Column("step", "count", "the step's index in the campaign's plan (0 first)"),
+        Column("config", "", "the configuration it measured"),
+        Column("repeat", "count", "which repeat of that configuration (1 first)"),
+        Column("reason", "", "why it failed, as the journal says (markers not found and why, "
+               "reprojection over the limit)"),
+    ),
+}
+
+
+def _column_regex(pattern: str, values: Mapping[str, Sequence[str]]) -> re.Pattern[str]:
+    parts = re.split(r"\{(\w+)\}", pattern)
+    out = []
+    for i, part in enumerate(parts):
+        if i % 2 == 0:
+            out.append(re.escape(part))
+        else:
+            names = sorted(values[part], key=len, reverse=True)
+            out.append(f"(?P<{part}>{'|'.join(map(re.escape, names))})")
+    return re.compile("".join(out))
+
+
+@dataclass(frozen=True)
+class ColumnDescription:
+    """One column of a written file, described."""
+
+    file: str
+    name: str
+    unit: str
+    meaning: str
+    kind: str  # the :class:`Column` pattern it is an instance of
+
+
+def describe_columns(file: str, columns: Sequence[str],
+                     rig: Rig) -> tuple[list[ColumnDescription], list[str]]:
+    """The descriptions of ``columns`` of ``file`` (a key of :data:`COLUMNS`) for ``rig``'s markers,
+    springs and segments, and the columns no entry describes."""
+    values: dict[str, Sequence[str]] = {
+        "marker": rig.marker_names, "spring": spring_names(rig.robot.n_segments),
+        "k": [str(k) for k in range(1, rig.robot.n_segments + 1)], "axis": AXES,
+        "ee": (rig.end_effector,)}
+    kinds = [(c, _column_regex(c.pattern, values)) for c in COLUMNS[file]]
+    out: list[ColumnDescription] = []
+    missing: list[str] = []
+    for name in columns:
+        for kind, regex in kinds:
+            m = regex.fullmatch(name)
+            if m is not None:
+                meaning = kind.meaning.format(ee=rig.end_effector, **m.groupdict())
+                out.append(ColumnDescription(file, name, kind.unit, meaning, kind.pattern))
+                break
+        else:
+            missing.append(name)
+    return out, missing
+
+
+def dataset_files(ds: Dataset) -> dict[str, pd.DataFrame]:
+    """The tables a dataset writes, by file name."""
+    return {DATASET_NAME: ds.table, MATRIX_NAME: ds.matrix, FAILED_NAME: ds.failed}
+
+
+def describe(ds: Dataset) -> list[ColumnDescription]:
+    """Every column of dataset.csv, matrix.csv and failed.csv in file order, described (a
+    column :data:`COLUMNS` lacks says so rather than hold the data back: the tests keep
+    that from happening)."""
+    out: list[ColumnDescription] = []
+    for file, table in dataset_files(ds).items():
+        described, _ = describe_columns(file, list(table.columns), ds.rig)
+        by_name = {d.name: d for d in described}
+        out += [by_name.get(c) or ColumnDescription(file, c, "?", "(no description)", "")
+                for c in table.columns]
+    return out
+
+
+_FILE_ROWS = {DATASET_NAME: "one row per configuration, in plan order",
+              MATRIX_NAME: "per configuration, the end effector's pose and the springs that reach it",
+              FAILED_NAME: "one row per failed step"}
+
+
+def _md(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def columns_markdown(ds: Dataset) -> str:
+    """``COLUMNS.md``: every column of the three files with its unit and meaning."""
+    rig = ds.rig
+    lines = ["# The dataset's columns", "",
+             f"Rig {rig.name}: markers {', '.join(rig.marker_names)} (end effector {ds.end_effector}), "
+             f"springs {', '.join(spring_names(rig.robot.n_segments))}. {FRAME_NOTE}", ""]
+    by_file: dict[str, list[ColumnDescription]] = {}
+    for d in describe(ds):
+        by_file.setdefault(d.file, []).append(d)
+    for file, rows in by_file.items():
+        lines += [f"## {file}: {_FILE_ROWS[file]}", "", "| column | unit | meaning |", "|:---|:---|:---|"]
+        lines += [f"| `{d.name}` | {_md(d.unit)} | {_md(d.meaning)} |" for d in rows]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def columns_patterns() -> str:
+    """Every kind of column of the three files, with its placeholders: the dataset's columns
+    without a campaign to name them."""
+    lines = ["Columns of the files `ruanvision dataset` writes (and COLUMNS.md beside them, with "
+             "the campaign's own names). {marker}: a marker's name; {spring}: 1A, 1B, ... (segment "
+             "from the base, spring letter); {k}: a segment, 1 at the base; {axis}: x, y or z; "
+             "{ee}: the end-effector marker (the most distal).", "", FRAME_NOTE]
+    for file, kinds in COLUMNS.items():
+        lines += ["", f"{file}: {_FILE_ROWS[file]}"]
+        width = max(len(c.pattern) for c in kinds)
+        unit_w = max(len(c.unit) for c in kinds)
+        lines += [f"  {c.pattern:{width}s}  {c.unit:{unit_w}s}  {c.meaning}" for c in kinds]
+    return "\n".join(lines)
 
 
 def _good_frames(step: dict[str, Any], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -232,6 +424,9 @@ def write(ds: Dataset, folder: Path, formats: Sequence[str] = ("csv",)) -> list[
             except ImportError as exc:
                 raise DatasetError("spreadsheets need openpyxl: pip install 'ruanvision[excel]'") from exc
             out.append(p)
+    p = folder / COLUMNS_NAME
+    p.write_text(columns_markdown(ds), encoding="utf-8")
+    out.append(p)
     return out
 
 

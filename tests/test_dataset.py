@@ -146,3 +146,77 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
     code = main([a.replace("{tmp}", str(tmp_path)) for a in argv])
     err = capsys.readouterr().err
     assert code == 2 and fragment in err and err.count("\n") == 1
+
+
+# -- the dataset explains itself ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def partly_failed(tmp_path_factory, sim_rig):
+    """A dataset with failed steps (failed.csv has rows), rest left out (no displacements)."""
+    contents, _ = run_campaign(tmp_path_factory.mktemp("partly"), sim_rig, codes=("A/0", "0/B"),
+                               repeats=1, fail_names=("seg2",))
+    return ds.build(contents)
+
+
+def test_every_column_the_dataset_writes_is_described(campaign, partly_failed):
+    """A new column in dataset.csv, matrix.csv or failed.csv needs its entry in ds.COLUMNS."""
+    used: dict[str, set[str]] = {file: set() for file in ds.COLUMNS}
+    for data in (ds.build(campaign[1]), partly_failed):
+        for file, table in ds.dataset_files(data).items():
+            described, missing = ds.describe_columns(file, list(table.columns), data.rig)
+            assert missing == [], f"{file}: columns without a description in ds.COLUMNS: {missing}"
+            assert [d.name for d in described] == list(table.columns)
+            used[file] |= {d.kind for d in described}
+    for file, kinds in ds.COLUMNS.items():  # and no description outlives its column
+        assert {k.pattern for k in kinds} == used[file], file
+
+
+def test_the_column_check_sees_an_undescribed_column(campaign):
+    data = ds.build(campaign[1])
+    cols = [*data.table.columns, "seg1_sigma_x_mm", "seg3_x_mm"]  # a new kind; an unknown marker
+    _, missing = ds.describe_columns(ds.DATASET_NAME, cols, data.rig)
+    assert missing == ["seg1_sigma_x_mm", "seg3_x_mm"]
+    extra = data.table.assign(seg1_sigma_x_mm=0.1)
+    rows = ds.describe(ds.Dataset(data.rig, extra, data.matrix, data.failed, data.end_effector))
+    assert [(d.name, d.meaning) for d in rows if not d.kind] == [("seg1_sigma_x_mm", "(no description)")]
+
+
+def test_columns_md_is_written_beside_the_dataset_with_units(campaign, tmp_path):
+    data = ds.build(campaign[1])
+    files = ds.write(data, tmp_path)
+    assert tmp_path / "COLUMNS.md" in files
+    text = (tmp_path / "COLUMNS.md").read_text()
+    sections = {}
+    for part in text.split("\n## ")[1:]:
+        lines = part.splitlines()
+        sections[lines[0].split(":")[0]] = {
+            line.split("|")[1].strip(" `"): (line.split("|")[2].strip(), line.split("|")[3].strip())
+            for line in lines if line.startswith("| `")}
+    for name in ("dataset.csv", "matrix.csv", "failed.csv"):
+        assert list(sections[name]) == list(pd.read_csv(tmp_path / name, nrows=0).columns)
+    rows = sections["dataset.csv"]
+    assert rows["seg2_dz_mm"][0] == "mm" and "rest configuration" in rows["seg2_dz_mm"][1]
+    assert rows["s1_kappa_per_mm"][0] == "1/mm" and rows["seg1_tilt_deg"][0] == "deg"
+    assert rows["2C"] == ("0/1", "1 when spring 2C (segment, spring letter) is heated in this configuration")
+    assert "marker seg2, the most distal" in sections["matrix.csv"]["ee_x_mm"][1]
+    assert "world frame" in text
+
+
+def test_dataset_describe_command(campaign, capsys):
+    folder = campaign[0]
+    assert main(["dataset", "--describe"]) == 0
+    out = capsys.readouterr().out
+    for kinds in ds.COLUMNS.values():
+        assert all(k.pattern in out for k in kinds)
+    assert main(["dataset", str(folder), "--describe", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    data = ds.build(campaign[1])
+    assert [d["column"] for d in listed if d["file"] == "dataset.csv"] == list(data.table.columns)
+    assert {d["unit"] for d in listed if d["column"].endswith("_deg")} == {"deg"}
+    before = sorted(p.name for p in folder.iterdir())
+    assert main(["dataset", str(folder), "--describe"]) == 0
+    assert "| `seg1_x_mm` | mm |" in capsys.readouterr().out
+    assert sorted(p.name for p in folder.iterdir()) == before
+    with pytest.raises(SystemExit) as exit_:
+        main(["dataset", str(folder), "--describe", "--out", str(folder)])
+    assert exit_.value.code == 2 and "--describe writes nothing" in capsys.readouterr().err

@@ -16,14 +16,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Build the validation dataset (dataset.csv: per configuration the median marker "
                     "poses, their spread, the PCC arcs fitted per segment, displacements from rest), "
                     "the pose-to-springs matrix (matrix.csv) and the list of failed steps "
-                    "(failed.csv) from a campaign folder's journal. Run at the end of every campaign.")
-    p.add_argument("folder", type=Path, metavar="DIR", help="campaign folder")
+                    "(failed.csv) from a campaign folder's journal, and COLUMNS.md beside them: every "
+                    "column with its unit and meaning. A campaign writes them when it ends; run it again "
+                    "for other formats, or after a resume. --describe prints what every column means.")
+    p.add_argument("folder", type=Path, metavar="DIR", nargs="?",
+                   help="campaign folder (optional with --describe)")
     p.add_argument("--format", default="csv", metavar="LIST",
                    help=f"comma-separated formats among {', '.join(ds.FORMATS)} "
                         "(xlsx needs the excel extra)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write there instead of the campaign folder")
+    p.add_argument("--describe", action="store_true",
+                   help="print every column with its unit and meaning (of DIR's dataset, with its "
+                        "marker and spring names; without DIR, every kind of column) and write nothing")
     p.add_argument("--json", action="store_true", help="print a summary as JSON")
-    p.set_defaults(func=run_dataset)
+    p.set_defaults(func=run_dataset, parser=p)
 
     r = sub.add_parser(
         "reach", help="which springs bring the end effector to a point",
@@ -46,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_dataset(args: argparse.Namespace) -> int:
+    if args.describe:
+        return _describe(args)
+    if args.folder is None:
+        args.parser.error("give the campaign folder DIR (or --describe)")
     formats = [f.strip() for f in args.format.split(",") if f.strip()]
     data = ds.build_from_folder(args.folder)
     out = args.out or args.folder
@@ -65,6 +75,26 @@ def run_dataset(args: argparse.Namespace) -> int:
           f"{len(data.failed)} failed step(s); end effector = marker {data.end_effector}")
     for f in files:
         print(f"  wrote {f}")
+    return 0
+
+
+def _describe(args: argparse.Namespace) -> int:
+    for flag, given in (("--out", args.out is not None), ("--format", args.format != "csv")):
+        if given:
+            args.parser.error(f"--describe writes nothing: {flag} does not go with it")
+    if args.folder is None:
+        if args.json:
+            print(json.dumps({file: [{"pattern": c.pattern, "unit": c.unit, "meaning": c.meaning}
+                                     for c in kinds] for file, kinds in ds.COLUMNS.items()}))
+        else:
+            print(ds.columns_patterns())
+        return 0
+    data = ds.build_from_folder(args.folder)
+    if args.json:
+        print(json.dumps([{"file": d.file, "column": d.name, "unit": d.unit, "meaning": d.meaning}
+                          for d in ds.describe(data)]))
+    else:
+        print(ds.columns_markdown(data))
     return 0
 
 
