@@ -5,7 +5,8 @@
 Runs `ruanvision campaign` (all 49 configurations of the simulated rig by
 default, three frames a step) into a temporary folder and prints the wall time
 (target: under 60 s on this 2-core machine), the recording's size per
-configuration (target: at most 1 MB), and the steps measured and failed.
+configuration (target: at most 1 MB), and the steps measured and failed; and,
+first, what `campaign --dry-run` estimated for the same run, against what it took.
 """
 
 from __future__ import annotations
@@ -33,6 +34,11 @@ def main() -> None:
         for flag, value in (("--speed", args.speed), ("--configs", args.configs), ("--rig", args.rig)):
             if value is not None:
                 cmd += [flag, str(value)]
+        dry = subprocess.run([*cmd, "--dry-run"], capture_output=True, text=True)
+        if dry.returncode != 0:
+            print(dry.stderr, file=sys.stderr)
+            sys.exit(f"the dry run failed with exit status {dry.returncode}")
+        est = json.loads(dry.stdout)["estimate"]
         t0 = time.monotonic()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.monotonic() - t0
@@ -49,6 +55,11 @@ def main() -> None:
         print(f"recording {size / 1e6:.2f} MB = {size / n / 1e6:.3f} MB per configuration "
               f"(target <= 1 MB); frames kept {frames / 1e6:.2f} MB")
         print(f"failed steps: {len(summary['failed'])}")
+        per = (est["render_s"] or 0.0) + est["track_s"]
+        print(f"the dry run estimated {est['total_s']:.1f} s for the run ({est['waiting_s']:.1f} s waiting, "
+              f"{est['frames']} frames at {per:.3f} s, {est['kept_frames']} encoded at "
+              f"{est['encode_s']:.3f} s); it took {summary['wall_s']:.1f} s "
+              f"({100 * (est['total_s'] / summary['wall_s'] - 1):+.0f} %)")
 
 
 if __name__ == "__main__":

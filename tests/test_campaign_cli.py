@@ -94,3 +94,93 @@ def test_flag_mistakes(tmp_path, capsys, argv, fragment):
         main(["campaign", *argv])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and fragment in err and err.count("\n") == 1
+
+
+# -- logs without a terminal, the estimate, the next step ------------------------------
+
+def _lines(stream, sink):
+    for line in stream:
+        sink.put(line)
+    sink.put(None)
+
+
+def test_without_a_terminal_a_line_per_step_arrives_as_it_goes(tmp_path):
+    """Read from a pipe (as nohup, a pipe or CI read it): every step's line arrives while the
+    campaign still runs, and no progress bar is drawn."""
+    import queue
+    import threading
+
+    out = tmp_path / "c"
+    got = []
+    with subprocess.Popen(
+            [sys.executable, "-m", "ruanvision", "campaign", "--configs", "A/0,0/BC,CA/0", "--frames",
+             "1", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "CI": "1"}) as proc:
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True).start()
+        try:
+            while (line := lines.get(timeout=120)) is not None:
+                got.append(line.rstrip("\n"))
+                if "step 1/3" in line:
+                    running_at_first_step = proc.poll() is None
+        except queue.Empty:
+            proc.kill()
+            raise
+        err = proc.stderr.read()
+        proc.wait(timeout=30)
+    assert proc.returncode == 0, err
+    assert running_at_first_step  # flushed at once, not at the end
+    steps = [g for g in got if " step " in g]
+    assert len(steps) == 3, got
+    for k, (line, code) in enumerate(zip(steps, ["A/0", "0/BC", "CA/0"], strict=True)):
+        clock, rest = line.split("  ", 1)
+        time.strptime(clock, "%H:%M:%S")
+        assert rest.startswith(f"step {k + 1}/3  {code:7s} ok: seg2 at (") and " mm, tilt " in rest
+        assert rest.endswith("ETA 0m00s" if k == 2 else "s") and "; ETA " in rest
+    assert any(g.endswith("start: 0 of 3 steps done") for g in got)
+    assert any("rest check: ok" in g for g in got) and any("end: 3 of 3 steps done" in g for g in got)
+    assert "\r" not in err and "step/s" not in err  # no tqdm bar without a terminal
+    assert got[-2:] == [f"  ruanvision predict --out {out / 'predicted.csv'}",
+                        f"  ruanvision report {out} {out / 'predicted.csv'} --out {out / 'report'}"]
+
+
+def test_the_suggested_next_steps_run(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert main(["campaign", "--configs", "0/0,A/0,B/0,0/C", "--frames", "1", "--out", str(out),
+                 "--no-rest-check", "--json", "--rig", "ruan-sim"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert captured.err.count(" step ") == 4  # the lines per step on stderr: stdout is the JSON
+    predict, report = summary["next"]
+    assert predict.startswith("ruanvision predict --rig ruan-sim ")
+    import shlex
+
+    assert main(shlex.split(predict)[1:]) == 0
+    assert main([*shlex.split(report)[1:], "--no-recording", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])  # the report's summary
+    assert (out / "report" / "report.md").exists()
+
+
+def test_a_full_bar_says_done_not_the_last_stage(monkeypatch):
+    import io
+
+    from ruanvision.campaign.documents import Stage, StepEnded, StepStarted
+    from ruanvision.campaign.plan import build_plan
+    from ruanvision.commands.campaign import ProgressBar
+    from ruanvision.configs import Configuration
+    from ruanvision.rig import resolve_rig
+
+    rig = resolve_rig(None)
+    plan = build_plan(2, rig.campaign, [Configuration.parse("A/0"), Configuration.parse("B/0")])
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    bar = ProgressBar(plan, 0, enabled=True)
+    for step, eta in zip(plan.steps, (20.0, 1.0), strict=True):
+        bar(StepStarted(step, eta))
+        bar(Stage(step, "cool", eta))
+        bar(StepEnded(step, None, eta - 1.0 if eta > 1 else 0.0))
+        if step.index == 0:
+            assert bar.bar.postfix == "ETA 0m19s"  # the rest of the plan, not the stage passed
+    bar.close()
+    last = err.getvalue().rsplit("\r", 1)[-1]
+    assert "2/2" in last and "done" in last and "cool" not in last and "ETA" not in last

@@ -133,3 +133,44 @@ def test_a_protocol_is_a_plan_of_actions(tmp_path, sim_rig):
     # the journal keeps the actions of a plan that is not the standard one: a resume runs it again
     loaded, _ = session.load(camp.folder)
     assert loaded.plan.steps == plan.steps
+
+
+def test_the_step_log_says_each_result_and_the_time_left(tmp_path, sim_rig):
+    """The display without a terminal: a line per step with its configuration, result (the
+    end effector, or why it failed) and ETA, from the documents of a real run."""
+    import io
+
+    from ruanvision.commands.campaign import StepLog
+
+    hw, _, _ = hardware(sim_rig)
+    hw.tracker.fail_names = {"seg1"}  # every frame: a failed step, measured again twice
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[:2])
+    camp = session.create(tmp_path / "c", sim_rig, plan, {})
+    out = io.StringIO()
+    log = StepLog(sim_rig, plan, out)
+    ends = Recorder()
+    session.run(camp, hw, subscribers=[log, ends], check_rest=False)
+    lines = [line.split("  ", 1)[1] for line in out.getvalue().splitlines()]
+    assert lines[0] == "start: 0 of 2 steps done" and lines[-1].startswith("end: 2 of 2 steps done")
+    steps = [line for line in lines if line.startswith("step ")]
+    assert steps[0].startswith("step 1/2  0/0     failed (attempt 3): ") and "seg1" in steps[0]
+    etas = [d.eta_s for d in ends.docs if isinstance(d, StepEnded)]
+    assert etas[-1] == 0.0 and etas[0] > 0  # the time left after each step
+    assert steps[-1].endswith("; ETA 0m00s")
+
+
+def test_the_step_log_shows_a_measured_step(tmp_path, sim_rig):
+    import io
+
+    from ruanvision.commands.campaign import StepLog
+
+    hw, _, _ = hardware(sim_rig)
+    plan = build_plan(2, sim_rig.campaign, CONFIGS[1:2])
+    camp = session.create(tmp_path / "c", sim_rig, plan, {})
+    out = io.StringIO()
+    session.run(camp, hw, subscribers=[StepLog(sim_rig, plan, out)], check_rest=False)
+    step = next(line for line in out.getvalue().splitlines() if "step 1/1" in line)
+    record = read_journal(tmp_path / "c" / "journal.jsonl").steps[0]
+    x, y, z = record["summary"]["seg2"]["position_mm"]
+    assert step.endswith(f"step 1/1  A/0     ok: seg2 at ({x:.1f}, {y:.1f}, {z:.1f}) mm, tilt "
+                         f"{record['summary']['seg2']['tilt_deg']:.1f} deg; ETA 0m00s")

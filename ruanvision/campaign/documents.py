@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -115,6 +116,7 @@ class Measurement:
 class StepEnded:
     step: Step
     record: StepRecord
+    eta_s: float = math.nan  # wall seconds left in the plan after this step
 
 
 Document = Plan | Event | StepStarted | Stage | CapturedFrame | Measurement | StepEnded

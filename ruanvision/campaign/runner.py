@@ -106,8 +106,8 @@ class Runner:
                     result.failed.append(step.index)
                 for action in _after_release(step.actions):
                     self._execute(step, action, after)
-                self.emit(StepEnded(step, record))
                 self._step_wall_s.append(time.monotonic() - t0)
+                self.emit(StepEnded(step, record, self.eta_s(step, after=True)))
         finally:
             self._safe_off()
         return result
@@ -122,11 +122,13 @@ class Runner:
         if delay > 0:
             self.clock.sleep(delay)
 
-    def eta_s(self, step: Step) -> float:
-        """Wall seconds left: the plan's robot time at the clock's speed, or the pace so far."""
+    def eta_s(self, step: Step, *, after: bool = False) -> float:
+        """Wall seconds left from ``step`` on (``after``: once it is done): the plan's robot
+        time at the clock's speed, or the pace so far."""
+        start = step.index + 1 if after else step.index
         if self._step_wall_s:
-            return float(np.median(self._step_wall_s)) * (len(self.plan.steps) - step.index)
-        return self.plan.duration_s(start=step.index) / getattr(self.clock, "speed", 1.0)
+            return float(np.median(self._step_wall_s)) * (len(self.plan.steps) - start)
+        return self.plan.duration_s(start=start) / getattr(self.clock, "speed", 1.0)
 
     def _stage(self, step: Step, name: str) -> None:
         self.emit(Stage(step, name, self.eta_s(step)))

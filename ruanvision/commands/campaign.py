@@ -4,20 +4,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import signal
 import sys
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, TextIO
 
 from .. import devices
 from ..campaign import session
-from ..campaign.documents import Document, Stage, StepEnded, StepStarted
+from ..campaign.documents import Document, Event, Stage, StepEnded, StepStarted, Subscriber
 from ..campaign.journal import JOURNAL_NAME, JournalContents, read_journal
 from ..campaign.outputs import MEASUREMENTS_NAME
 from ..campaign.plan import Plan, build_plan, format_duration
 from ..campaign.recording import RECORDING_NAME
+from ..campaign.records import StepRecord
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
@@ -65,11 +67,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="simulated rig only: how much faster than real time it runs "
                         "(default: the rig's [campaign] sim_speed, 100)")
     r = p.add_argument_group("running")
-    r.add_argument("--dry-run", action="store_true", help="print the plan and its duration, run nothing")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--dry-run", action="store_true",
+                   help="print the plan and how long the run will take (its waiting, plus rendering, "
+                        "tracking and encoding frames, timed on this machine now); run nothing")
+    r.add_argument("--no-progress", action="store_true",
+                   help="no progress bar: a line per step instead, as when stderr is not a terminal "
+                        "(nohup, a pipe, CI)")
     r.add_argument("--no-rest-check", action="store_true",
                    help="skip the check of the rest pose against the rig's geometry at the start")
-    r.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    r.add_argument("--json", action="store_true",
+                   help="print the final summary (or the dry run) as JSON; the lines per step go to stderr")
     p.set_defaults(func=run_campaign, parser=p)
 
 
@@ -121,8 +128,8 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
 
 
 class ProgressBar:
-    """The progress display, a subscriber of the campaign's documents: a tqdm bar with the
-    configuration, the step's stage and the time left."""
+    """The progress display on a terminal, a subscriber of the campaign's documents: a tqdm
+    bar with the configuration, the step's stage and the time left."""
 
     def __init__(self, plan: Plan, done: int, enabled: bool) -> None:
         from tqdm import tqdm
@@ -137,10 +144,54 @@ class ProgressBar:
         elif isinstance(doc, Stage):
             self.bar.set_postfix_str(f"{doc.name}, ETA {format_duration(doc.eta_s)}")
         elif isinstance(doc, StepEnded):
+            # The stage shown was the step's last (cool): replace it, or a full bar reads
+            # "cool, ETA 0m01s".
+            left = self.bar.total - self.bar.n - 1
+            self.bar.set_postfix_str(f"ETA {format_duration(doc.eta_s)}" if left > 0 else "done",
+                                     refresh=False)
             self.bar.update(1)
 
     def close(self) -> None:
         self.bar.close()
+
+
+class StepLog:
+    """The progress display without a terminal (nohup, a pipe, CI), a subscriber of the
+    campaign's documents: one line per step (clock time, step, configuration, result, time
+    left) and per event, flushed at once so that a log file follows the run."""
+
+    def __init__(self, rig: Rig, plan: Plan, file: TextIO) -> None:
+        self.rig = rig
+        self.total = len(plan)
+        self.file = file
+
+    def _say(self, text: str) -> None:
+        print(f"{time.strftime('%H:%M:%S')}  {text}", file=self.file, flush=True)
+
+    def __call__(self, doc: Document) -> None:
+        if isinstance(doc, StepEnded):
+            rec = doc.record
+            tries = len(rec.attempts)
+            head = (f"step {rec.index + 1:>{len(str(self.total))}d}/{self.total}  {rec.config:7s} "
+                    f"{rec.status}" + (f" (attempt {tries})" if tries > 1 else ""))
+            self._say(f"{head}: {self._result(rec)}; ETA {format_duration(doc.eta_s)}")
+        elif isinstance(doc, Event) and doc.kind in ("start", "resume", "end", "interrupted"):
+            self._say(f"{doc.kind}: {doc.detail}")
+        elif isinstance(doc, Event) and doc.kind == "rest_check":
+            self._say(f"rest check: {doc.fields.get('check', {}).get('status', doc.detail)}")
+
+    def _result(self, rec: StepRecord) -> str:
+        if not rec.ok:
+            return rec.reason
+        ee = self.rig.end_effector
+        s = rec.summary.get(ee)
+        if s is None or s.position_mm is None:
+            return f"{ee} not measured"
+        x, y, z = s.position_mm
+        return f"{ee} at ({x:.1f}, {y:.1f}, {z:.1f}) mm, tilt {s.tilt_deg:.1f} deg"
+
+    def close(self) -> None:
+        pass
 
 
 def run_campaign(args: argparse.Namespace) -> int:
@@ -179,23 +230,52 @@ def run_campaign(args: argparse.Namespace) -> int:
 
 
 def _dry_run(args: argparse.Namespace, rig: Rig, plan: Plan, start: int) -> None:
-    print(plan.describe(start=start))
+    """The plan, its limits checked, and the run's duration: the waiting it plans, plus the
+    frames it renders, tracks and encodes, at costs measured on this machine now."""
+    from ..campaign.estimate import estimate, measure_costs
+
     port = args.port or rig.driver.port
     limits = devices.expected_limits(port)
     if limits is not None:
         plan.check_limits(*limits)
-    if port == devices.SIM_PORT and not args.camera_device and not args.replay:
-        speed = args.speed or rig.campaign.sim_speed
-        print(f"simulated rig at {speed:g}x real time: about "
-              f"{format_duration(plan.duration_s(start=start) / speed)} of waiting, plus "
-              "rendering and tracking")
+    simulated = port == devices.SIM_PORT and not args.camera_device and not args.replay
+    speed = (args.speed or rig.campaign.sim_speed) if simulated else 1.0
+    est = estimate(plan, measure_costs(rig, plan, simulated=simulated), speed=speed, start=start,
+                   rest_check=not args.no_rest_check)
+    c = est.costs
+    if args.json:
+        print(json.dumps({
+            "steps": len(plan) - start, "robot_time_s": plan.duration_s(start=start),
+            "robot_time_worst_s": plan.duration_s(worst=True, start=start),
+            "max_on_s": plan.max_on_time_s(), "plan": plan.to_dict()[start:],
+            "estimate": {"total_s": round(est.total_s, 2), "waiting_s": round(est.waiting_s, 2),
+                         "speed": speed, "frames": est.frames, "kept_frames": est.kept,
+                         "render_s": c.render_s, "track_s": c.track_s, "encode_s": c.encode_s}}))
+        return
+    print(plan.describe(start=start))
+    per_frame = (c.render_s or 0.0) + c.track_s
+    print(f"estimated run: about {format_duration(est.total_s)} on this machine as it is now, "
+          "if every step settles at its first chance and none is measured again:")
+    print(f"  {format_duration(est.waiting_s)} waiting (the robot time"
+          + (f" at {speed:g}x real time, the simulated rig" if simulated else "") + ")")
+    print(f"  {format_duration(est.frames * per_frame)} for {est.frames} frames "
+          + ("rendered and tracked" if simulated else "tracked")
+          + f" at {per_frame:.3f} s each (measured just now"
+          + (f": {c.render_s:.3f} s rendering, {c.track_s:.3f} s tracking)" if c.render_s is not None
+             else " on simulated frames of the rig's size; add the cameras' own capture time)"))
+    print(f"  {format_duration(est.kept * c.encode_s)} encoding the {est.kept} kept frames as JPEG "
+          f"({c.encode_s:.3f} s each)")
 
 
 def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Hardware,
          resumed: JournalContents | None) -> RunResult | int:
     """The campaign with its progress bar; a run stopped by the hardware or a signal is an
     exit status, after the one-line message that says how to resume it."""
-    bar = ProgressBar(camp.plan, len(camp.done), enabled=not args.no_progress and sys.stderr.isatty())
+    on_terminal = not args.no_progress and sys.stderr.isatty()
+    bar = ProgressBar(camp.plan, len(camp.done), enabled=on_terminal)
+    # Without the bar, a line per step: on stdout, unless stdout carries --json's summary.
+    displays: list[Subscriber] = [bar] if on_terminal else [
+        StepLog(camp.rig, camp.plan, sys.stderr if args.json else sys.stdout)]
     previous = signal.getsignal(signal.SIGTERM)
 
     def on_term(signum: int, frame: FrameType | None) -> None:
@@ -203,7 +283,7 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
 
     signal.signal(signal.SIGTERM, on_term)
     try:
-        return session.run(camp, hardware, subscribers=[bar], resumed=resumed,
+        return session.run(camp, hardware, subscribers=displays, resumed=resumed,
                            check_rest=not args.no_rest_check,
                            warn=lambda text: bar.bar.write(f"ruanvision: warning: {text}", file=sys.stderr))
     except (DriverError, CameraError) as exc:
@@ -240,7 +320,8 @@ def _print_summary(args: argparse.Namespace, camp: session.Campaign, measured_no
         "measured_now": measured_now, "wall_s": round(wall_s, 2),
         "recording": str(camp.folder / RECORDING_NAME), "journal": str(journal),
         "measurements": str(camp.folder / MEASUREMENTS_NAME),
-        "dataset": [str(f) for f in data_files]}
+        "dataset": [str(f) for f in data_files],
+        "next": _next_steps(args, camp)}
     if args.json:
         print(json.dumps(summary))
         return
@@ -251,4 +332,17 @@ def _print_summary(args: argparse.Namespace, camp: session.Campaign, measured_no
     print(f"  recording:    {summary['recording']}  (ruanvision review to open it)")
     print(f"  journal:      {summary['journal']}")
     print(f"  measurements: {summary['measurements']}")
-    print(f"  dataset:      {', '.join(summary['dataset'])}")
+    print(f"  dataset:      {', '.join(summary['dataset'])}  (COLUMNS.md says what each column means)")
+    predict, report = summary["next"]
+    print(f"next: compare it with the model's workspace:\n  {predict}\n  {report}")
+
+
+def _next_steps(args: argparse.Namespace, camp: session.Campaign) -> list[str]:
+    """The commands that compare the campaign with the PCC model of its rig, as a report."""
+    rig: str | None = args.rig
+    if rig is None and args.resume is not None and Path(str(camp.header.get("rig_file", ""))).is_file():
+        rig = str(camp.header["rig_file"])
+    folder = shlex.quote(str(camp.folder))
+    predicted = shlex.quote(str(camp.folder / "predicted.csv"))
+    return [f"ruanvision predict{f' --rig {shlex.quote(rig)}' if rig else ''} --out {predicted}",
+            f"ruanvision report {folder} {predicted} --out {shlex.quote(str(camp.folder / 'report'))}"]
