@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "ruanvision.commands.report",
     "ruanvision.commands.review",
     "ruanvision.commands.calibrate",
+    "ruanvision.commands.cameras",
     "ruanvision.commands.driver",
     "ruanvision.commands.sim",
     "ruanvision.commands.rig",

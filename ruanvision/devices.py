@@ -20,6 +20,7 @@ from .errors import CampaignError
 from .hardware import driver as serial_driver
 from .hardware.cameras import CameraSource, FileCameras, OpenCVCameras
 from .hardware.client import SerialDriver
+from .hardware.streams import Stream
 from .rig import DriverSpec, Rig
 from .sim.device import open_sim_driver
 from .sim.firmware import DeviceLimits
@@ -103,3 +104,44 @@ def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str,
 
     return Hardware(driver=driver, cameras=cameras, tracker=tracker, clock=clock,
                     description={"driver": port, "cameras": cam_desc, "speed": speed}, close=close_all)
+
+
+def open_preview_streams(rig: Rig, *, port: str, capture_devices: Mapping[str, int | str] | None = None,
+                         replays: Mapping[str, str | Path] | None = None,
+                         loop: bool = False) -> tuple[list[Stream], str]:
+    """Every camera of ``rig`` as a live stream (:mod:`ruanvision.hardware.streams`), and what
+    they are, in words: ``capture_devices`` (camera -> index or path), else ``replays`` (camera
+    -> video or image folder; ``loop`` starts them over), else the simulated cameras on the
+    simulated robot at rest (``port`` must be ``"sim"``). Opens no driver: a preview only watches.
+    """
+    from .hardware.streams import device_stream, file_stream, source_stream
+
+    if not capture_devices and not replays:
+        if port != SIM_PORT:
+            raise CampaignError(f"the simulated cameras show the simulated robot, not the one on {port!r}: "
+                                "give --camera-device NAME=DEV (or --replay NAME=PATH) for each camera, "
+                                "or --port sim")
+        from .sim.cameras import SimCameraSource
+
+        source = SimCameraSource(rig, SimRobot(rig), WallClock())
+        return [source_stream(source, "the simulated cameras")], "the simulated robot at rest"
+    given = capture_devices or replays or {}
+    missing = [n for n in rig.camera_names if n not in given]
+    flag = "--camera-device" if capture_devices else "--replay"
+    if missing:
+        raise CampaignError(f"no {flag} for camera {missing[0]!r}: give one for each of "
+                            f"{', '.join(rig.camera_names)}")
+    streams: list[Stream] = []
+    try:
+        for cam in rig.cameras:
+            if capture_devices:
+                streams.append(device_stream(cam.name, capture_devices[cam.name], cam.size_px))
+            else:
+                assert replays
+                streams.append(file_stream(cam.name, replays[cam.name], loop=loop))
+    except BaseException:
+        for s in streams:
+            s.close()
+        raise
+    what = ", ".join(f"{s.names[0]}={s.what}" for s in streams)
+    return streams, ("capture devices " if capture_devices else "replay of ") + what

@@ -10,6 +10,7 @@ message as one line and exits with status 2. Library errors are wrapped with
     │   └── UnsafeConfigurationError   all three springs of one segment
     ├── InputError              a user-supplied file or value is unusable
     ├── CameraError             a camera source failed to deliver a frame
+    │   └── CameraStopped          a camera's stream ended (a replay ran out, a device unplugged)
     ├── TrackingError           the tracker could not run on its input
     ├── CalibrationError        a calibration cannot be computed from its views
     ├── DriverError             the SMA driver link
@@ -50,6 +51,16 @@ class InputError(RuanvisionError):
 
 class CameraError(RuanvisionError):
     """A camera source could not open or deliver a frame."""
+
+
+class CameraStopped(CameraError):
+    """A camera's stream ended: ``camera`` names it; ``finished`` when it ended by itself
+    (a replay ran out), not by failing (a device unplugged)."""
+
+    def __init__(self, message: str, camera: str, *, finished: bool = False) -> None:
+        super().__init__(message)
+        self.camera = camera
+        self.finished = finished
 
 
 class TrackingError(RuanvisionError):

@@ -18,7 +18,7 @@ LAYERS: dict[str, int] = {
     "__main__": 5, "cli": 5, "commands": 5,
     # what a user runs: campaigns, their review, datasets, predictions, reports
     "campaign": 4, "review": 4, "report": 4, "dataset": 4, "predict": 4, "workspaces": 4,
-    "devices": 4,
+    "devices": 4, "preview": 4,
     # the parts: tracking, the simulated rig, the real hardware, calibration
     "tracking": 3, "sim": 3, "hardware": 3, "calibrate": 3,
     # pure geometry

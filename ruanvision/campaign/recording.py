@@ -78,6 +78,23 @@ def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
     return [m.color_rgb for m in rig.markers]
 
 
+def log_scene(rec: rr.RecordingStream, rig: Rig) -> None:
+    """The rig's fixed scene (static): the world frame, the base, every camera's pose and lens."""
+    # The rig's world frame: x, y horizontal, +z down along the hanging robot.
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+    r = rig.robot.diameter_mm
+    rec.log("world/base", rr.Cylinders3D(lengths=[25.0], radii=[r], centers=[[0, 0, -12.5]],
+                                         colors=[(96, 98, 104)]), static=True)
+    for cam in CameraGroup.from_rig(rig):
+        rec.log(f"world/cameras/{cam.name}",
+                rr.Transform3D(translation=cam.tvec_mm, mat3x3=cam.R,
+                               relation=rr.TransformRelation.ChildFromParent), static=True)
+        rec.log(f"world/cameras/{cam.name}/image",
+                rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.size_px),
+                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=150.0),
+                static=True)
+
+
 class RecordingWriter:
     """Writes one campaign's ``.rrd`` as the campaign goes.
 
@@ -107,19 +124,7 @@ class RecordingWriter:
         rec.log(CAMPAIGN_ENTITY, rr.AnyValues(format=RECORDING_FORMAT, name=str(header.get("name", "")),
                                               header=json.dumps(header, separators=(",", ":"))),
                 static=True)
-        # The rig's world frame: x, y horizontal, +z down along the hanging robot.
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
-        r = self.rig.robot.diameter_mm
-        rec.log("world/base", rr.Cylinders3D(lengths=[25.0], radii=[r], centers=[[0, 0, -12.5]],
-                                             colors=[(96, 98, 104)]), static=True)
-        for cam in CameraGroup.from_rig(self.rig):
-            rec.log(f"world/cameras/{cam.name}",
-                    rr.Transform3D(translation=cam.tvec_mm, mat3x3=cam.R,
-                                   relation=rr.TransformRelation.ChildFromParent), static=True)
-            rec.log(f"world/cameras/{cam.name}/image",
-                    rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.size_px),
-                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=150.0),
-                    static=True)
+        log_scene(rec, self.rig)
         for marker, rgb in zip(self.rig.markers, _rgb(self.rig), strict=True):
             for plot in ("tilt_deg", "reprojection_px"):
                 rec.log(f"plots/{plot}/{marker.name}",

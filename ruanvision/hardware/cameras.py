@@ -55,6 +55,18 @@ def open_capture(device: int | str, size_px: tuple[int, int] | None = None) -> c
     return cap
 
 
+def configure_capture(cap: cv2.VideoCapture, *, lock_exposure: bool = True) -> None:
+    """A capture as a measurement wants it: one buffered frame (the newest), and exposure and
+    white balance locked where the camera allows it (the images a campaign and a preview see
+    are then alike)."""
+    cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+    if lock_exposure:
+        # V4L2 reads 0.25 as "manual" (1 on some backends); a refusal is not an error:
+        # many webcams and every file source ignore it.
+        cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 0.25)
+        cap.set(cv2.CAP_PROP_AUTO_WB, 0)
+
+
 @dataclass(frozen=True)
 class Frames:
     """One image per camera, grabbed together."""
@@ -111,12 +123,7 @@ class OpenCVCameras:
                 if cap is None:
                     raise CameraError(f"camera {cam.name!r}: cannot open capture device {dev!r}")
                 self._caps[cam.name] = cap
-                cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
-                if lock_exposure:
-                    # V4L2 reads 0.25 as "manual" (1 on some backends); a refusal is not an error:
-                    # many webcams and every file source ignore it.
-                    cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 0.25)
-                    cap.set(cv2.CAP_PROP_AUTO_WB, 0)
+                configure_capture(cap, lock_exposure=lock_exposure)
         except BaseException:
             self.close()
             raise
@@ -145,6 +152,61 @@ class OpenCVCameras:
         self._caps.clear()
 
 
+class FileStream:
+    """One camera's replay: a folder of images (taken in name order) or a video file."""
+
+    def __init__(self, camera: str, path: str | Path, *, loop: bool = False) -> None:
+        self.camera = camera
+        self.path = Path(path)
+        self.loop = loop
+        self.count = 0  # frames read
+        self._files: list[Path] | None = None
+        self._video: cv2.VideoCapture | None = None
+        if self.path.is_dir():
+            self._files = image_files(self.path)
+            if not self._files:
+                raise CameraError(f"{self.path}: no images in this folder for camera {camera!r}")
+        elif self.path.is_file():
+            cap = cv2.VideoCapture(str(self.path))
+            if not cap.isOpened():
+                raise CameraError(f"{self.path}: not a video OpenCV can read")
+            self._video = cap
+        else:
+            raise CameraError(f"{self.path}: no such file or folder (camera {camera!r})")
+
+    @property
+    def ended(self) -> str:
+        """How the replay ran out, for messages: ``ran out after 3 images``."""
+        if self._files is not None:
+            return f"ran out after {len(self._files)} images"
+        return f"ran out of video frames after {self.count}"
+
+    def read(self) -> np.ndarray | None:
+        """The next image (BGR), or None when the replay has run out (and does not loop)."""
+        if self._files is not None:
+            if self.count >= len(self._files) and not self.loop:
+                return None
+            path = self._files[self.count % len(self._files)]
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise CameraError(f"{path}: not an image OpenCV can read")
+        else:
+            assert self._video is not None
+            ok, img = self._video.read()
+            if not ok and self.loop and self.count:
+                self._video.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                ok, img = self._video.read()
+            if not ok:
+                return None
+        self.count += 1
+        return img
+
+    def close(self) -> None:
+        if self._video is not None:
+            self._video.release()
+            self._video = None
+
+
 class FileCameras:
     """Replay: per camera a folder of images (taken in name order) or a video file."""
 
@@ -153,56 +215,30 @@ class FileCameras:
         self.rig = rig
         self.names = tuple(c.name for c in rig.cameras)
         self.clock = clock or WallClock()
-        self.loop = loop
-        self._lists: dict[str, list[Path]] = {}
-        self._videos: dict[str, cv2.VideoCapture] = {}
-        self._pos = 0
-        for cam in rig.cameras:
-            if cam.name not in sources:
-                raise CameraError(f"no replay source given for camera {cam.name!r}")
-            path = Path(sources[cam.name])
-            if path.is_dir():
-                files = image_files(path)
-                if not files:
-                    raise CameraError(f"{path}: no images in this folder for camera {cam.name!r}")
-                self._lists[cam.name] = files
-            elif path.is_file():
-                cap = cv2.VideoCapture(str(path))
-                if not cap.isOpened():
-                    raise CameraError(f"{path}: not a video OpenCV can read")
-                self._videos[cam.name] = cap
-            else:
-                raise CameraError(f"{path}: no such file or folder (camera {cam.name!r})")
+        self._streams: dict[str, FileStream] = {}
+        try:
+            for cam in rig.cameras:
+                if cam.name not in sources:
+                    raise CameraError(f"no replay source given for camera {cam.name!r}")
+                self._streams[cam.name] = FileStream(cam.name, sources[cam.name], loop=loop)
+        except BaseException:
+            self.close()
+            raise
 
     def grab(self) -> Frames:
         t, wall = self.clock.now(), time.time()
         images = {}
-        for name in self.names:
-            if name in self._lists:
-                files = self._lists[name]
-                if self._pos >= len(files) and not self.loop:
-                    raise CameraError(f"replay of camera {name!r} ran out after {len(files)} images")
-                path = files[self._pos % len(files)]
-                img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-                if img is None:
-                    raise CameraError(f"{path}: not an image OpenCV can read")
-            else:
-                cap = self._videos[name]
-                ok, img = cap.read()
-                if not ok and self.loop:
-                    cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-                    ok, img = cap.read()
-                if not ok:
-                    raise CameraError(f"replay of camera {name!r} ran out of video frames")
+        for name, stream in self._streams.items():
+            img = stream.read()
+            if img is None:
+                raise CameraError(f"replay of camera {name!r} {stream.ended}")
             images[name] = img
-        self._pos += 1
         check_frames(self.rig, images, "replay: ")
         return Frames(images, t, wall)
 
     def close(self) -> None:
-        for cap in self._videos.values():
-            cap.release()
-        self._videos.clear()
+        for stream in self._streams.values():
+            stream.close()
 
 
 class VideoFileSource:
@@ -238,13 +274,17 @@ class VideoFileSource:
 
 
 class LiveCameraSource:
-    """A camera opened by ``cv2.VideoCapture(index)`` at the rig's resolution."""
+    """A capture device (an index for ``cv2.VideoCapture``, or a path such as ``/dev/video2``)
+    at the rig's resolution, read frame after frame (labels: ``cameraINDEX#N``)."""
 
-    def __init__(self, index: int, size_px: tuple[int, int] | None = None) -> None:
+    def __init__(self, index: int | str, size_px: tuple[int, int] | None = None, *,
+                 configure: bool = False) -> None:
         cap = open_capture(index, size_px)
         if cap is None:
             raise CameraError(f"camera {index}: cannot open it (is it plugged in, or used by "
                               "another program?)")
+        if configure:
+            configure_capture(cap)
         self._cap = cap
         self.index = index
         self._n = 0
@@ -252,9 +292,10 @@ class LiveCameraSource:
     def read(self) -> tuple[str, np.ndarray] | None:
         ok, frame = self._cap.read()
         if not ok:
-            raise CameraError(f"camera {self.index}: stopped delivering frames")
+            raise CameraError(f"camera {self.index}: stopped delivering frames (unplugged?)")
         self._n += 1
-        return f"camera{self.index}#{self._n}", frame
+        label = f"camera{self.index}" if isinstance(self.index, int) else Path(self.index).name
+        return f"{label}#{self._n}", frame
 
     def close(self) -> None:
         self._cap.release()

@@ -1,7 +1,9 @@
 """The Rerun viewer on a recording, with the recording's own layout: native, web, or headless.
 
 - :func:`open_native` starts the viewer window and waits until it is closed.
-- :class:`WebViewer` serves the web viewer on 127.0.0.1 until stopped.
+- :class:`WebViewer` serves the web viewer on 127.0.0.1 until stopped, on a recording
+  or (without one) on what a program streams to it live.
+- :class:`ViewerWindow` starts the viewer window empty, for a live stream.
 - :func:`screenshot` renders the layout at a step without a screen (the
   headless viewer, drawn on the CPU by Mesa's lavapipe when no GPU driver is
   configured) and saves a PNG.
@@ -28,6 +30,8 @@ from .web_proxy import CspProxy
 LAVAPIPE_ICDS = "/usr/share/vulkan/icd.d/lvp_icd.*.json"
 SCREENSHOT_SIZE = (1600, 900)
 SCREENSHOT_TIMEOUT_S = 90.0
+#: What a viewer of a live stream keeps (it drops the oldest data past it): minutes of frames.
+LIVE_MEMORY_LIMIT = "1GiB"
 
 
 def _port(port: int | None, what: str) -> int:
@@ -65,14 +69,21 @@ def memory_limit(recording: Path) -> str:
     return f"{mib}MiB"
 
 
+def grpc_url(port: int) -> str:
+    """Where a viewer on 127.0.0.1 takes (and serves) a stream: ``rerun+http://127.0.0.1:P/proxy``."""
+    return f"rerun+http://{LOOPBACK}:{port}/proxy"
+
+
 class WebViewer:
-    """``rerun --serve-web`` on the recording, on 127.0.0.1 only, behind :class:`.CspProxy`.
+    """``rerun --serve-web`` on the recording, on 127.0.0.1 only, behind :class:`.CspProxy`;
+    without a recording, it serves what is streamed to :attr:`grpc_url` (a live view).
 
     A context manager: entering starts and waits for it (bounded), leaving stops
     it. ``url`` is the page to open.
     """
 
-    def __init__(self, recording: Path, *, port: int | None = None, grpc_port: int | None = None) -> None:
+    def __init__(self, recording: Path | None, *, port: int | None = None,
+                 grpc_port: int | None = None) -> None:
         self.recording = recording
         self.port = _port(port, "--port")
         self.grpc_port = _port(grpc_port, "--grpc-port")
@@ -81,14 +92,23 @@ class WebViewer:
         self._proxy: CspProxy | None = None
 
     @property
+    def grpc_url(self) -> str:
+        return grpc_url(self.grpc_port)
+
+    @property
     def url(self) -> str:
-        source = urllib.parse.quote(f"rerun+http://{LOOPBACK}:{self.grpc_port}/proxy", safe="")
+        source = urllib.parse.quote(self.grpc_url, safe="")
         return f"http://{LOOPBACK}:{self.port}/?url={source}"
 
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.alive()
+
     def __enter__(self) -> WebViewer:
-        args = ["--serve-web", "--bind", LOOPBACK, "--web-viewer-port", self._upstream,
-                "--port", self.grpc_port, "--server-memory-limit", memory_limit(self.recording),
-                self.recording]
+        limit = LIVE_MEMORY_LIMIT if self.recording is None else memory_limit(self.recording)
+        args: list[object] = ["--serve-web", "--bind", LOOPBACK, "--web-viewer-port", self._upstream,
+                              "--port", self.grpc_port, "--server-memory-limit", limit]
+        if self.recording is not None:
+            args.append(self.recording)
         self._proc = RerunProcess(args, what="the rerun web viewer")
         try:
             self._proc.wait_for_ports([self._upstream, self.grpc_port])
@@ -108,6 +128,49 @@ class WebViewer:
     def __exit__(self, *exc: object) -> None:
         if self._proxy is not None:
             self._proxy.close()
+        if self._proc is not None:
+            self._proc.stop()
+
+
+class ViewerWindow:
+    """The native viewer window, started empty for a live stream to :attr:`grpc_url`.
+
+    A context manager: entering starts it (an error without a display), leaving
+    stops it. :meth:`wait` waits until the user closes the window.
+    """
+
+    def __init__(self, *, port: int | None = None) -> None:
+        problem = display_problem()
+        if problem:
+            raise ViewerError(problem)
+        self.grpc_port = _port(port, "--port")
+        self._proc: RerunProcess | None = None
+
+    @property
+    def grpc_url(self) -> str:
+        return grpc_url(self.grpc_port)
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.alive()
+
+    def __enter__(self) -> ViewerWindow:
+        args = ["--bind", LOOPBACK, "--port", self.grpc_port, "--hide-welcome-screen",
+                "--expect-data-soon", "--memory-limit", LIVE_MEMORY_LIMIT]
+        self._proc = RerunProcess(args, what="the rerun viewer")
+        try:
+            self._proc.wait_for_ports([self.grpc_port])
+        except BaseException:
+            self._proc.stop()
+            raise
+        return self
+
+    def wait(self) -> int:
+        """Until the window is closed (Ctrl-C propagates to the caller)."""
+        if self._proc is None:
+            raise ViewerError("the viewer is not running (use ViewerWindow as a context manager)")
+        return self._proc.wait()
+
+    def __exit__(self, *exc: object) -> None:
         if self._proc is not None:
             self._proc.stop()
 
