@@ -137,6 +137,14 @@ COLUMNS: Mapping[str, tuple[Column, ...]] = {
         Column("{marker}_repeat_std_mm", "mm", "repeatability: RMS distance of the repeats' median "
                "positions of marker {marker} from their mean (empty with fewer than two repeats)"),
         Column("{marker}_n", "count", "frames marker {marker}'s medians are taken over"),
+        Column("{marker}_{axis}_sigma_mm", "mm", "the tracker's 1-sigma uncertainty of one frame's "
+               "{axis} coordinate of marker {marker}, RMS over those frames (the error bar of a "
+               "position: a still pose's frames share their systematic errors, so it is not divided "
+               "down by their number); empty where the journal has none (older campaigns)"),
+        Column("{marker}_axis_sigma_deg", "deg", "the tracker's 1-sigma uncertainty of marker "
+               "{marker}'s axis direction in one frame, RMS over those frames"),
+        Column("{marker}_radius_mm", "mm", "the radius of marker {marker}'s band the tracker fitted "
+               "or held (measured at the rest pose and held for the run), median over those frames"),
         Column("s{k}_kappa_per_mm", "1/mm", "segment {k}'s curvature, of the piecewise-constant-"
                "curvature (PCC) arc fitted to the median markers"),
         Column("s{k}_phi_deg", "deg", "segment {k}'s bending plane, about its base frame's z from x "

@@ -20,7 +20,7 @@ from .errors import CampaignError
 from .hardware import driver as serial_driver
 from .hardware.cameras import CameraSource, FileCameras, OpenCVCameras
 from .hardware.client import SerialDriver
-from .hardware.streams import Stream
+from .hardware.streams import Stream, device_stream, file_stream, source_stream
 from .rig import DriverSpec, Rig
 from .sim.device import open_sim_driver
 from .sim.firmware import DeviceLimits
@@ -114,8 +114,6 @@ def open_preview_streams(rig: Rig, *, port: str, capture_devices: Mapping[str, i
     -> video or image folder; ``loop`` starts them over), else the simulated cameras on the
     simulated robot at rest (``port`` must be ``"sim"``). Opens no driver: a preview only watches.
     """
-    from .hardware.streams import device_stream, file_stream, source_stream
-
     if not capture_devices and not replays:
         if port != SIM_PORT:
             raise CampaignError(f"the simulated cameras show the simulated robot, not the one on {port!r}: "

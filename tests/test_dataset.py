@@ -173,12 +173,12 @@ def test_every_column_the_dataset_writes_is_described(campaign, partly_failed):
 
 def test_the_column_check_sees_an_undescribed_column(campaign):
     data = ds.build(campaign[1])
-    cols = [*data.table.columns, "seg1_sigma_x_mm", "seg3_x_mm"]  # a new kind; an unknown marker
+    cols = [*data.table.columns, "seg1_bias_x_mm", "seg3_x_mm"]  # a new kind; an unknown marker
     _, missing = ds.describe_columns(ds.DATASET_NAME, cols, data.rig)
-    assert missing == ["seg1_sigma_x_mm", "seg3_x_mm"]
-    extra = data.table.assign(seg1_sigma_x_mm=0.1)
+    assert missing == ["seg1_bias_x_mm", "seg3_x_mm"]
+    extra = data.table.assign(seg1_bias_x_mm=0.1)
     rows = ds.describe(ds.Dataset(data.rig, extra, data.matrix, data.failed, data.end_effector))
-    assert [(d.name, d.meaning) for d in rows if not d.kind] == [("seg1_sigma_x_mm", "(no description)")]
+    assert [(d.name, d.meaning) for d in rows if not d.kind] == [("seg1_bias_x_mm", "(no description)")]
 
 
 def test_columns_md_is_written_beside_the_dataset_with_units(campaign, tmp_path):

@@ -152,13 +152,13 @@ def _destination(args: argparse.Namespace, rig: Rig) -> Iterator[tuple[Any, Call
         yield open_stream(rig, save=args.save), (lambda: True), None
         return
     if args.web:
-        with WebViewer(None, port=args.viewer_port) as web:
+        with WebViewer(None, port=args.viewer_port, port_flag="--viewer-port") as web:
             _say(f"web viewer: open {web.url}")
             _say("serving on 127.0.0.1 only; Ctrl-C stops it", sys.stderr)
             yield open_stream(rig, grpc_url=web.grpc_url), web.alive, web
         return
     try:
-        window = ViewerWindow(port=args.viewer_port)
+        window = ViewerWindow(port=args.viewer_port, port_flag="--viewer-port")
     except ViewerError as exc:
         raise ViewerError(f"{exc}: use --web to watch in a browser, or --save FILE.rrd") from None
     with window:

@@ -83,9 +83,9 @@ class WebViewer:
     """
 
     def __init__(self, recording: Path | None, *, port: int | None = None,
-                 grpc_port: int | None = None) -> None:
+                 grpc_port: int | None = None, port_flag: str = "--port") -> None:
         self.recording = recording
-        self.port = _port(port, "--port")
+        self.port = _port(port, port_flag)
         self.grpc_port = _port(grpc_port, "--grpc-port")
         self._upstream = free_port()
         self._proc: RerunProcess | None = None
@@ -136,14 +136,15 @@ class ViewerWindow:
     """The native viewer window, started empty for a live stream to :attr:`grpc_url`.
 
     A context manager: entering starts it (an error without a display), leaving
-    stops it. :meth:`wait` waits until the user closes the window.
+    stops it; :meth:`alive` says whether the user has closed it. ``port_flag`` names
+    the option that chose ``port``, in errors.
     """
 
-    def __init__(self, *, port: int | None = None) -> None:
+    def __init__(self, *, port: int | None = None, port_flag: str = "--port") -> None:
         problem = display_problem()
         if problem:
             raise ViewerError(problem)
-        self.grpc_port = _port(port, "--port")
+        self.grpc_port = _port(port, port_flag)
         self._proc: RerunProcess | None = None
 
     @property
@@ -163,12 +164,6 @@ class ViewerWindow:
             self._proc.stop()
             raise
         return self
-
-    def wait(self) -> int:
-        """Until the window is closed (Ctrl-C propagates to the caller)."""
-        if self._proc is None:
-            raise ViewerError("the viewer is not running (use ViewerWindow as a context manager)")
-        return self._proc.wait()
 
     def __exit__(self, *exc: object) -> None:
         if self._proc is not None:
