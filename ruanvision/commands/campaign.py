@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import signal
 import sys
@@ -267,11 +268,20 @@ def _dry_run(args: argparse.Namespace, rig: Rig, plan: Plan, start: int) -> None
           f"({c.encode_s:.3f} s each)")
 
 
+def _bar_fits(stream: TextIO) -> bool:
+    """Whether ``stream`` is a terminal a bar can be drawn on (a pseudo-terminal that reports
+    no width, as some CI runners allocate, shows a bar as nothing at all)."""
+    try:
+        return stream.isatty() and os.get_terminal_size(stream.fileno()).columns > 0
+    except (OSError, ValueError):
+        return False
+
+
 def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Hardware,
          resumed: JournalContents | None) -> RunResult | int:
     """The campaign with its progress bar; a run stopped by the hardware or a signal is an
     exit status, after the one-line message that says how to resume it."""
-    on_terminal = not args.no_progress and sys.stderr.isatty()
+    on_terminal = not args.no_progress and _bar_fits(sys.stderr)
     bar = ProgressBar(camp.plan, len(camp.done), enabled=on_terminal)
     # Without the bar, a line per step: on stdout, unless stdout carries --json's summary.
     displays: list[Subscriber] = [bar] if on_terminal else [
