@@ -404,6 +404,13 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
     assert code == 2 and fragment in err and err.count("\n") == 1, err
 
 
+def test_with_rerun_switched_off_the_preview_refuses(monkeypatch, capsys, tmp_path):
+    monkeypatch.setenv("RERUN", "off")
+    assert main(["cameras", "preview", "--frames", "1", "--save", str(tmp_path / "p.rrd")]) == 2
+    assert "RERUN=off is set in the environment" in capsys.readouterr().err
+    assert not (tmp_path / "p.rrd").exists()
+
+
 def test_without_a_display_the_window_says_what_to_do(monkeypatch, capsys):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

@@ -22,7 +22,14 @@ from typing import Any
 from .. import devices
 from ..errors import CameraStopped, ViewerError
 from ..rig import Rig, resolve_rig
-from . import Stopped, add_rig_argument, device_spec, parse_assignments, stop_on_sigterm
+from . import (
+    Stopped,
+    add_rig_argument,
+    device_spec,
+    parse_assignments,
+    require_recording,
+    stop_on_sigterm,
+)
 
 EXIT_CAMERA_FAILED = 1
 
@@ -167,6 +174,7 @@ def _destination(args: argparse.Namespace, rig: Rig) -> Iterator[tuple[Any, Call
 
 def run_preview(args: argparse.Namespace) -> int:
     _check(args)
+    require_recording("the preview's stream (to the viewer, or the --save file)")
     from ..hardware.streams import StreamSet
     from ..preview.recording import PreviewRecording
 

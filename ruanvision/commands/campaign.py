@@ -24,7 +24,7 @@ from ..campaign.records import StepRecord
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
-from . import add_rig_argument, device_spec, parse_assignments
+from . import add_rig_argument, device_spec, parse_assignments, require_recording
 
 EXIT_TERMINATED = 143
 
@@ -36,7 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "segments): switch the springs, wait for the body to settle, capture and "
                     "track both cameras, release and cool. Everything is written as it goes to "
                     "the campaign folder: journal.jsonl, frames/, campaign.rrd, measurements.csv. "
-                    "With no arguments it runs the 49 configurations on the simulated rig.")
+                    "With no arguments it runs the 49 configurations on the simulated rig. A rig "
+                    "with errors in `ruanvision rig check` is refused, its warnings printed. With "
+                    "RERUN=off (0, false) in the environment, which stops the Rerun SDK from "
+                    "writing, it refuses to run: the recording is part of the campaign's record.")
     add_rig_argument(p)
     g = p.add_argument_group("what to measure")
     g.add_argument("--configs", metavar="LIST", help="comma-separated configurations, e.g. A/0,AB/C "
@@ -110,6 +113,21 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         parser.error("--camera-device and --replay both choose the cameras: give one of them")
     if args.speed is not None and not args.speed > 0:
         parser.error(f"--speed must be positive, got {args.speed!r}")
+
+
+def _check_writable(folder: Path) -> None:
+    """A campaign folder that resuming can add to: itself and its journal writable.
+
+    Checked before anything runs, so that a read-only copy (a colleague's, an archive)
+    gets one line instead of failing on its first write.
+    """
+    journal = folder / "journal.jsonl"
+    for path in (folder, journal):
+        if path.exists() and not os.access(path, os.W_OK):
+            raise CampaignError(f"{path}: not writable (permission denied): --resume adds to the "
+                                "journal and rebuilds campaign.rrd and measurements.csv in the "
+                                "folder; check its permissions (ls -l), or copy the folder where "
+                                "you may write and resume the copy")
 
 
 def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
@@ -199,14 +217,22 @@ def run_campaign(args: argparse.Namespace) -> int:
     _check_args(args.parser, args)
     resumed = None
     if args.resume is not None:
+        if not args.dry_run:
+            _check_writable(args.resume)
         camp, resumed = session.load(args.resume)
         rig, plan = camp.rig, camp.plan
     else:
         rig = resolve_rig(args.rig)
+        from ..rigcheck import require_workable
+
+        for finding in require_workable(rig):  # errors raise; the warnings are worth a look
+            print(f"ruanvision: warning: {finding.line(rig.source)}", file=sys.stderr)
         plan = _plan_from_args(rig, args)
     if args.dry_run:
         _dry_run(args, rig, plan, start=len(resumed.done) if resumed else 0)
         return 0
+    # A campaign's recording is part of its record (frames, layout, what review and reprocess read).
+    require_recording("campaign.rrd, part of the campaign's record,")
     hardware = open_hardware(rig, args)
     try:
         reported = hardware.driver.limits

@@ -38,7 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "text as text, for a paper); report.md and report.html show the PNG, else the SVG")
     p.add_argument("--dpi", type=float, default=150.0, metavar="N",
                    help="resolution of the PNG figures, dots per inch (the figures are 13 inches wide)")
-    p.add_argument("--no-recording", action="store_true", help="do not write report.rrd")
+    p.add_argument("--no-recording", action="store_true",
+                   help="do not write report.rrd (needed with RERUN=off in the environment)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run_report, parser=p)
 
@@ -55,6 +56,7 @@ def run_report(args: argparse.Namespace) -> int:
     from ..errors import DatasetError
     from ..report import make_report  # matplotlib: only when a report is made
     from ..report.plots import check_formats
+    from . import require_recording
 
     try:
         formats = check_formats(args.figure_format.split(","))
@@ -62,6 +64,8 @@ def run_report(args: argparse.Namespace) -> int:
         args.parser.error(f"--figure-format: {exc}")
     if not 20 <= args.dpi <= 1200:
         args.parser.error(f"--dpi must be 20 to 1200, got {args.dpi:g}")
+    if not args.no_recording:
+        require_recording(f"{args.out / 'report.rrd'}", fix=", or pass --no-recording,")
     rig = _rig_for(args)
     measured = load_poses(args.measured, rig)
     predicted = load_poses(args.predicted, rig)

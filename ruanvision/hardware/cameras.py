@@ -24,6 +24,7 @@ import numpy as np
 
 from ..clock import Clock, WallClock
 from ..errors import CameraError, InputError
+from ..inputs import SizeMismatch, read_image
 from ..rig import Rig
 
 #: Files an image folder is read from (by name order), by their suffix in any case.
@@ -155,10 +156,12 @@ class OpenCVCameras:
 class FileStream:
     """One camera's replay: a folder of images (taken in name order) or a video file."""
 
-    def __init__(self, camera: str, path: str | Path, *, loop: bool = False) -> None:
+    def __init__(self, camera: str, path: str | Path, *, loop: bool = False,
+                 size_px: tuple[int, int] | None = None) -> None:
         self.camera = camera
         self.path = Path(path)
         self.loop = loop
+        self.size_px = size_px  # the camera's, when known: an image file of another size is refused
         self.count = 0  # frames read
         self._files: list[Path] | None = None
         self._video: cv2.VideoCapture | None = None
@@ -187,9 +190,14 @@ class FileStream:
             if self.count >= len(self._files) and not self.loop:
                 return None
             path = self._files[self.count % len(self._files)]
-            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if img is None:
-                raise CameraError(f"{path}: not an image OpenCV can read")
+            try:
+                img = read_image(path, expected_px=self.size_px)
+            except SizeMismatch as exc:
+                w, h = exc.expected_px
+                raise CameraError(f"replay: camera {self.camera!r} gave a {exc.got_px[0]}x{exc.got_px[1]} "
+                                  f"image; the rig says {w}x{h} ({path})") from None
+            except InputError as exc:
+                raise CameraError(f"replay of camera {self.camera!r}: {exc}") from None
         else:
             assert self._video is not None
             ok, img = self._video.read()
@@ -220,7 +228,8 @@ class FileCameras:
             for cam in rig.cameras:
                 if cam.name not in sources:
                     raise CameraError(f"no replay source given for camera {cam.name!r}")
-                self._streams[cam.name] = FileStream(cam.name, sources[cam.name], loop=loop)
+                self._streams[cam.name] = FileStream(cam.name, sources[cam.name], loop=loop,
+                                                     size_px=cam.size_px)
         except BaseException:
             self.close()
             raise
