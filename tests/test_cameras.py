@@ -147,7 +147,7 @@ def test_every_frame_of_a_replay_arrives_then_its_end_is_named():
 
 
 def test_a_failing_camera_stops_the_set_named_and_not_finished():
-    a, _ = _counting("front", 10, live=True)
+    a, _ = _counting("front", 10**5, live=True)
     b, _ = _counting("side", 1, fail=True)
     with StreamSet([a, b]) as cams:
         cams.next()
@@ -158,7 +158,7 @@ def test_a_failing_camera_stops_the_set_named_and_not_finished():
 
 def test_a_stalled_camera_is_named_once_then_its_return_too():
     go = threading.Event()
-    a, _ = _counting("front", 100, live=True)
+    a, _ = _counting("front", 10**5, live=True)
     b, b_state = _counting("side", 100, block=(1, go))
     said = []
     cams = StreamSet([a, b], stall_s=0.3, on_stall=lambda names, s: said.append(("stall", names, s)),
@@ -171,20 +171,23 @@ def test_a_stalled_camera_is_named_once_then_its_return_too():
         waited = time.monotonic() - t0
     assert 0.9 < waited < 5.0 and set(frames.images) == {"front", "side"}
     assert [s[:2] for s in said] == [("stall", ("side",)), ("back", ("side",))]
-    assert said[0][2] == pytest.approx(0.3, abs=0.3)
+    assert 0.3 <= said[0][2] < 1.0  # the seconds it had been silent when named
     assert b_state["closed"]
 
 
-def test_closing_leaves_a_read_stuck_in_its_driver_and_returns():
+def test_closing_leaves_a_read_stuck_in_its_driver_and_returns(monkeypatch):
+    from ruanvision.hardware import streams
+
+    monkeypatch.setattr(streams, "JOIN_TIMEOUT_S", 0.3)
     never = threading.Event()
-    a, a_state = _counting("front", 100, live=True)
+    a, a_state = _counting("front", 10**5, live=True)
     b, b_state = _counting("side", 100, block=(0, never))
     cams = StreamSet([a, b], stall_s=60)
     cams.start()
     time.sleep(0.2)
     t0 = time.monotonic()
     cams.close()
-    assert time.monotonic() - t0 < 5.0
+    assert time.monotonic() - t0 < 2.0
     assert a_state["closed"] and not b_state["closed"]  # not released under its own reader
     never.set()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -48,6 +49,13 @@ def test_a_small_campaign_then_its_dataset(tmp_path, capsys):
         sig = table[[f"{name}_x_sigma_mm", f"{name}_y_sigma_mm", f"{name}_z_sigma_mm"]].to_numpy()
         assert ((sig > 0) & (sig < 0.5)).all()
         assert (table[f"{name}_radius_mm"] - rest["ring_radii_mm"][name][0]).abs().max() < 1e-3
+    assert captured.err.count(" step ") == 3  # a line per step, on stderr: stdout is the JSON
+    # the summary's next steps run as printed
+    predict, report = summary["next"]
+    assert main(shlex.split(predict)[1:]) == 0
+    assert main([*shlex.split(report)[1:], "--no-recording", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert (out / "report" / "report.md").exists()
     # a finished campaign resumes to nothing more
     assert main(["campaign", "--resume", str(out), "--no-progress"]) == 0
     assert len(read_journal(out / "journal.jsonl").steps) == 3
@@ -158,23 +166,6 @@ def test_without_a_terminal_a_line_per_step_arrives_as_it_goes(tmp_path):
     assert "\r" not in err and "step/s" not in err  # no tqdm bar without a terminal
     assert got[-2:] == [f"  ruanvision predict --out {out / 'predicted.csv'}",
                         f"  ruanvision report {out} {out / 'predicted.csv'} --out {out / 'report'}"]
-
-
-def test_the_suggested_next_steps_run(tmp_path, capsys):
-    out = tmp_path / "c"
-    assert main(["campaign", "--configs", "0/0,A/0,B/0,0/C", "--frames", "1", "--out", str(out),
-                 "--no-rest-check", "--json", "--rig", "ruan-sim"]) == 0
-    captured = capsys.readouterr()
-    summary = json.loads(captured.out)
-    assert captured.err.count(" step ") == 4  # the lines per step on stderr: stdout is the JSON
-    predict, report = summary["next"]
-    assert predict.startswith("ruanvision predict --rig ruan-sim ")
-    import shlex
-
-    assert main(shlex.split(predict)[1:]) == 0
-    assert main([*shlex.split(report)[1:], "--no-recording", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out.splitlines()[-1])  # the report's summary
-    assert (out / "report" / "report.md").exists()
 
 
 def test_a_full_bar_says_done_not_the_last_stage(monkeypatch):

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 
 from ruanvision.campaign import session
-from ruanvision.campaign.estimate import FrameCosts, estimate, measure_costs
-from ruanvision.campaign.plan import build_plan
+from ruanvision.campaign.estimate import FrameCosts, estimate
+from ruanvision.campaign.plan import build_plan, format_duration
 from ruanvision.cli import main
 from ruanvision.clock import ManualClock
 from ruanvision.configs import Configuration
@@ -47,16 +46,6 @@ def test_a_resumed_run_is_estimated_from_where_it_goes_on(sim_rig):
     assert rest.computing_s == pytest.approx(rest.frames * 0.05 + rest.kept * 0.02)  # no rendering
 
 
-def test_costs_are_measured_on_the_rigs_own_frames(sim_rig):
-    plan = build_plan(2, sim_rig.campaign, [Configuration.parse(c) for c in CODES])
-    sim = measure_costs(sim_rig, plan, simulated=True)
-    real = measure_costs(sim_rig, plan, simulated=False)
-    assert sim.render_s is not None and 0 < sim.render_s < 30
-    assert real.render_s is None
-    for c in (sim, real):
-        assert 0 < c.track_s < 30 and 0 < c.encode_s < 30
-
-
 def test_the_dry_run_adds_up_what_it_measured(capsys):
     assert main(["campaign", "--dry-run", "--configs", "A/0,0/B", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -66,7 +55,10 @@ def test_the_dry_run_adds_up_what_it_measured(capsys):
     assert e["waiting_s"] == pytest.approx(out["robot_time_s"] / 100.0, abs=0.01)
     total = e["waiting_s"] + e["frames"] * (e["render_s"] + e["track_s"]) + e["kept_frames"] * e["encode_s"]
     assert e["total_s"] == pytest.approx(total, abs=0.02)
-    assert main(["campaign", "--dry-run", "--configs", "A/0,0/B"]) == 0
+    assert 0 < e["render_s"] < 30 and 0 < e["track_s"] < 30 and 0 < e["encode_s"] < 30
+    # real cameras: nothing rendered, the robot's own time waited (measured on stand-in frames)
+    assert main(["campaign", "--dry-run", "--configs", "A/0,0/B", "--port", "/dev/ttyNOPE"]) == 0
     text = capsys.readouterr().out
-    assert "estimated run: about " in text and f"for {e['frames']} frames rendered and tracked" in text
-    assert math.isfinite(e["total_s"])
+    assert "estimated run: about " in text and f"for {e['frames']} frames tracked at " in text
+    assert f"{format_duration(out['robot_time_s'])} waiting (the robot time)" in text
+    assert "add the cameras' own capture time" in text
