@@ -9,4 +9,5 @@
 - :mod:`.outputs`    the journal and ``measurements.csv`` as subscribers
 - :mod:`.recording`  the Rerun recording as a subscriber
 - :mod:`.session`    the campaign folder: create, load, rebuild the outputs, run
+- :mod:`.estimate`   how long a run will take: its waiting, plus its frames at costs timed now
 """
