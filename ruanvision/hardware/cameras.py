@@ -2,13 +2,14 @@
 
 :class:`CameraSource` delivers one image per camera of the rig at once, as BGR
 uint8 arrays of the rig's size, stamped with the robot clock: OpenCV capture
-devices (:class:`OpenCVCameras`), a replay of files (:class:`FileCameras`), or
-the simulated cameras (:mod:`ruanvision.sim.cameras`).
+devices (:class:`OpenCVCameras`), a replay of files (:class:`FileCameras`, one
+:class:`FileStream` per camera), or the simulated cameras (:mod:`ruanvision.sim.cameras`).
 
 A calibration looks at one camera at a time, frame after frame
 (:class:`ruanvision.calibrate.capture.FrameSource`): :class:`VideoFileSource`
-samples a video, :class:`LiveCameraSource` reads a capture device. Both kinds
-open devices and list image folders through the same helpers here.
+samples a video, :class:`LiveCameraSource` reads a capture device (as the live
+view does, :mod:`ruanvision.hardware.streams`). All of them open devices and
+list image folders through the same helpers here.
 """
 
 from __future__ import annotations
