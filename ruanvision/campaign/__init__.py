@@ -11,4 +11,5 @@
 - :mod:`.folder`     one writer per folder (its lock), writes swapped in whole, ``kept/``
 - :mod:`.session`    the campaign folder: create, load, rebuild the outputs (a transaction), run
 - :mod:`.repair`     a folder checked before a resume; frames recovered, steps set aside
+- :mod:`.estimate`   how long a run will take: its waiting, plus its frames at costs timed now
 """
