@@ -12,6 +12,7 @@ from ruanvision.errors import TrackingError
 from ruanvision.geometry.camera import cameras_from_rig
 from ruanvision.rig import parse_rig
 from ruanvision.sim.scenes import ideal_render, make_scene, marker_material_mm, pcc_shape
+from ruanvision.tracking import Tracker
 from ruanvision.tracking.detect import colour_groups, detect_view
 from ruanvision.tracking.model import BODY_TOP, BOTTOM, SIDE, TOP, marker_models, reach_regions
 from tests.tracking_helpers import angle_deg, band_near, signed_distance_px, true_outline_px
@@ -102,6 +103,42 @@ def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
             # The rectangle is only where the fit starts: within a few pixels.
             assert np.linalg.norm(det.centre_px - c_px) < 6.0, (cam.name, i)
     assert regions is not None and set(regions) == {0, 1}
+
+
+def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body(sim_rig, scene, setup):
+    """Clutter of seg2's colour touching both ends of its band, on a grey-green backdrop as
+    unsaturated as the body but darker (a lab's cloth): the band and the clutter are one
+    blob, the pale-body mask takes the backdrop for body, and only the brighter body cuts
+    the band out. The tracker then finds seg2 where it is, from a band marked as cut out."""
+    cams, _ = setup
+    side = cams[1]
+    clean = Tracker(sim_rig).track(scene.images)
+    band = next(d for d in clean.detections[side.name] if d.marker == "seg2")
+    image = scene.images[side.name].copy()
+    x0, y0 = (band.centre_px - 150).astype(int)
+    box = image[y0:y0 + 300, x0:x0 + 300]
+    backdrop = cv2.cvtColor(box, cv2.COLOR_BGR2HSV)[..., 2] < 90  # not the body, nor a band
+    box[backdrop] = (85, 100, 80)  # BGR: grey-green, value 100 against the lit body's ~150+
+    colour = image[int(band.centroid_px[1]), int(band.centroid_px[0])].copy()
+    across = band.axis_dir
+    along = np.array([across[1], -across[0]])
+    layer = image.copy()
+    for sign in (-1.0, 1.0):  # a tape roll's edge behind each end of the band
+        a = band.centre_px + sign * (0.5 * band.length_px - 1.0) * along
+        b = a + sign * 30.0 * along
+        w = 1.5 * band.width_px
+        cv2.fillPoly(layer, [np.array([a - w * across, b - w * across, b + w * across,
+                                       a + w * across]).astype(np.int32)], colour.tolist())
+    behind = cv2.inRange(image, (85, 100, 80), (85, 100, 80)) > 0
+    image[behind] = layer[behind]
+    images = {**scene.images, side.name: image}
+    result = Tracker(sim_rig).track(images)
+    for i, m in enumerate(result.markers):
+        assert m.found, (m.name, m.reason)
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
+    cut = next(d for d in result.detections[side.name] if d.marker == "seg2")
+    assert cut.cut_out
+    assert 0.7 * band.length_px < cut.length_px < 1.1 * band.length_px
 
 
 def test_the_blob_centroid_is_where_tilt_biases_it(sim_rig, scene, setup):

@@ -185,6 +185,26 @@ class _Colours:
                                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
         return self._body[k]
 
+    def around_bright_body(self, box: tuple[int, int, int, int], band_px: float) -> np.ndarray | None:
+        """:meth:`around_body` in ``box`` (x0, y0, x1, y1 exclusive, this image's
+        pixels) for a backdrop as unsaturated as the body (a grey wall, a grey-green
+        cloth): there the body is the brighter of the two, pale is also brighter than
+        Otsu's level between them (in a 5-pixel mean that noise does not speckle).
+        None where the box's pale pixels are all dark or nearly one level."""
+        x0, y0, x1, y1 = box
+        hsv = cv2.blur(self.hsv[y0:y1, x0:x1], (5, 5))
+        unsat = cv2.inRange(hsv, (0, 0, 60), (255, 70, 255))
+        values = cv2.extractChannel(hsv, 2)[unsat > 0]
+        if values.size < 64:
+            return None
+        level, _ = cv2.threshold(values.reshape(-1, 1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        lo, hi = values[values < level], values[values >= level]
+        if level <= 80 or not lo.size or not hi.size or float(hi.mean()) - float(lo.mean()) < 30.0:
+            return None
+        k = max(3, 2 * round(0.75 * band_px) + 1)
+        bright = cv2.inRange(hsv, (0, 0, int(level)), (255, 70, 255))
+        return cv2.morphologyEx(bright, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+
     def mask(self, group: ColourGroup) -> np.ndarray:
         """uint8 mask of the pixels of ``group``'s colour."""
         mask = None
@@ -832,9 +852,25 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 if roi == "on the body" and region is not None:
                     # A band touching clutter of its colour makes one blob with it;
                     # the band is the part of it with the pale body either side.
-                    mask = cv2.bitwise_and(mask, full.around_body(
-                        region.max_length_px * group.thickness_ratio / step))
-                cands, n_pixels = _blobs(mask, step, (0, 0), settings.min_area_px)
+                    band_px = region.max_length_px * group.thickness_ratio / step
+                    cands, n_pixels = _blobs(cv2.bitwise_and(mask, full.around_body(band_px)), step,
+                                             (0, 0), settings.min_area_px)
+                    # Against an unsaturated backdrop the blob runs on along the clutter:
+                    # cut each out again where the body is the brighter.
+                    more: list[_Candidate] = []
+                    for c in cands[: len(group.markers) + settings.max_extra_blobs]:
+                        m = round(2 * band_px) + 2
+                        bx0, by0 = max(0, c.box[0] // step - m), max(0, c.box[1] // step - m)
+                        bx1 = min(mask.shape[1], c.box[2] // step + m + 1)
+                        by1 = min(mask.shape[0], c.box[3] // step + m + 1)
+                        bright = full.around_bright_body((bx0, by0, bx1, by1), band_px)
+                        if bright is not None:
+                            more += _blobs(cv2.bitwise_and(mask[by0:by1, bx0:bx1], bright), step,
+                                           (bx0 * step, by0 * step), settings.min_area_px)[0]
+                    boxes = {c.box for c in cands}  # the same blob both ways: once
+                    cands = sorted(cands + [c for c in more if c.box not in boxes], key=lambda c: -c.area_px)
+                else:
+                    cands, n_pixels = _blobs(mask, step, (0, 0), settings.min_area_px)
             else:
                 x0, y0, x1, y1 = roi
                 cands, n_pixels = _blobs(_Colours(image[y0:y1, x0:x1], settings).mask(group), 1,
@@ -855,7 +891,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 cands = sized
             # Clutter of the rings' colours makes more blobs than markers: measure
             # a few more, largest first.
-            for cand in cands[: len(group.markers) + settings.max_extra_blobs]:
+            n_measured = (len(group.markers) + settings.max_extra_blobs) * (2 if roi == "on the body" else 1)
+            for cand in cands[:n_measured]:
                 try:
                     d = _measure(image, cand, group, settings, base_px, camera.name, frame)
                     found.append(_cut_out(d) if roi == "on the body" else d)
@@ -927,10 +964,14 @@ def _exposure_hint(image: np.ndarray, step: int, settings: TrackerSettings) -> s
 
 
 def _drop_duplicates(found: list[BandDetection]) -> list[BandDetection]:
-    """Two blobs measured as the same band (a band split by a highlight) count once."""
+    """The same band measured twice (by the whole frame and on the body) counts once.
+    A band cut out of a blob it made with clutter is not the same as that blob when
+    their lengths differ: which of them is the band's size is for the views
+    together to say."""
     out: list[BandDetection] = []
     for d in sorted(found, key=lambda d: -d.area_px):
-        if all(np.linalg.norm(d.centre_px - o.centre_px) > 0.5 * max(o.width_px, 1.0) for o in out):
+        if all(np.linalg.norm(d.centre_px - o.centre_px) > 0.5 * max(o.width_px, 1.0)
+               or abs(d.length_px - o.length_px) > 0.15 * o.length_px for o in out):
             out.append(d)
     return out
 
