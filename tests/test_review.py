@@ -574,3 +574,33 @@ def test_the_web_proxy_adds_its_policy_and_serves_loopback_hosts_only(tmp_path):
         upstream.shutdown()
         upstream.server_close()
         thread.join(timeout=5)
+
+
+def test_a_killed_ruanvision_leaves_no_rerun_server_running(tmp_path):
+    """SIGKILL (a CI job's timeout, the OOM killer) cannot be caught: the rerun child,
+    in its own session so that Ctrl-C reaches ruanvision first, must die with it."""
+    script = ("import sys, time\n"
+              "from ruanvision.review.viewer import WebViewer\n"
+              "with WebViewer(None) as web:\n"
+              "    print(web._proc.pid, flush=True)\n"
+              "    time.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, cwd=tmp_path)
+    rerun_pid = None
+    try:
+        assert proc.stdout is not None
+        rerun_pid = int(proc.stdout.readline())
+        assert Path(f"/proc/{rerun_pid}").exists()
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{rerun_pid}").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not Path(f"/proc/{rerun_pid}").exists(), "the rerun server outlived ruanvision"
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        if rerun_pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(rerun_pid, signal.SIGKILL)  # (what the test failed on: not left behind)

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -91,6 +91,27 @@ def port_open(port: int) -> bool:
         return s.connect_ex((LOOPBACK, port)) == 0
 
 
+def _die_with(parent: int) -> Callable[[], None] | None:
+    """For Popen's preexec_fn: on Linux the child is sent SIGTERM when ruanvision dies,
+    however it dies (SIGKILL, a CI job's timeout). Its own session keeps a Ctrl-C from
+    reaching it, so without this a killed ruanvision leaves a rerun web server running,
+    busy, with nobody to stop it. (Popen runs only from the main thread here: the
+    signal follows the thread that started the child.)"""
+    if not sys.platform.startswith("linux"):
+        return None
+
+    def preexec() -> None:
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+        if os.getppid() != parent:  # ruanvision died before the prctl took
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return preexec
+
+
 class RerunProcess:
     """A running ``rerun`` with its output kept in a temporary file; always stopped on exit.
 
@@ -106,7 +127,7 @@ class RerunProcess:
         try:
             self.proc = subprocess.Popen(self.args, stdin=subprocess.DEVNULL, stdout=self._log,
                                          stderr=subprocess.STDOUT, env=rerun_env(env),
-                                         start_new_session=True)
+                                         start_new_session=True, preexec_fn=_die_with(os.getpid()))
         except OSError as exc:
             self._log.close()
             raise ViewerError(f"cannot start {self.args[0]}: {exc.strerror}") from exc
