@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -48,6 +49,13 @@ def test_a_small_campaign_then_its_dataset(tmp_path, capsys):
         sig = table[[f"{name}_x_sigma_mm", f"{name}_y_sigma_mm", f"{name}_z_sigma_mm"]].to_numpy()
         assert ((sig > 0) & (sig < 0.5)).all()
         assert (table[f"{name}_radius_mm"] - rest["ring_radii_mm"][name][0]).abs().max() < 1e-3
+    assert captured.err.count(" step ") == 3  # a line per step, on stderr: stdout is the JSON
+    # the summary's next steps run as printed
+    predict, report = summary["next"]
+    assert main(shlex.split(predict)[1:]) == 0
+    assert main([*shlex.split(report)[1:], "--no-recording", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert (out / "report" / "report.md").exists()
     # a finished campaign resumes to nothing more
     assert main(["campaign", "--resume", str(out), "--no-progress"]) == 0
     assert len(read_journal(out / "journal.jsonl").steps) == 3
@@ -88,6 +96,9 @@ def test_sigterm_stops_with_springs_off_and_the_campaign_resumes(tmp_path):
     contents = read_journal(out / "journal.jsonl")
     assert 1 <= len(contents.steps) < 5
     assert contents.events[-1]["kind"] == "interrupted"
+    # the board's own word that the springs are off, journalled with the stop
+    proof = contents.events[-1]["springs_off"]
+    assert proof["confirmed_by"] == "board" and proof["on_mask"] == 0
     done = subprocess.run([*cmd[:3], "campaign", "--resume", str(out), "--no-progress", "--json"],
                           capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -110,3 +121,76 @@ def test_flag_mistakes(tmp_path, capsys, argv, fragment):
         main(["campaign", *argv])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and fragment in err and err.count("\n") == 1
+
+
+# -- logs without a terminal, the estimate, the next step ------------------------------
+
+def _lines(stream, sink):
+    for line in stream:
+        sink.put(line)
+    sink.put(None)
+
+
+def test_without_a_terminal_a_line_per_step_arrives_as_it_goes(tmp_path):
+    """Read from a pipe (as nohup, a pipe or CI read it): every step's line arrives while the
+    campaign still runs, and no progress bar is drawn."""
+    import queue
+    import threading
+
+    out = tmp_path / "c"
+    got = []
+    with subprocess.Popen(
+            [sys.executable, "-m", "ruanvision", "campaign", "--configs", "A/0,0/BC,CA/0", "--frames",
+             "1", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "CI": "1"}) as proc:
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True).start()
+        try:
+            while (line := lines.get(timeout=120)) is not None:
+                got.append(line.rstrip("\n"))
+                if "step 1/3" in line:
+                    running_at_first_step = proc.poll() is None
+        except queue.Empty:
+            proc.kill()
+            raise
+        err = proc.stderr.read()
+        proc.wait(timeout=30)
+    assert proc.returncode == 0, err
+    assert running_at_first_step  # flushed at once, not at the end
+    steps = [g for g in got if " step " in g]
+    assert len(steps) == 3, got
+    for k, (line, code) in enumerate(zip(steps, ["A/0", "0/BC", "CA/0"], strict=True)):
+        clock, rest = line.split("  ", 1)
+        time.strptime(clock, "%H:%M:%S")
+        assert rest.startswith(f"step {k + 1}/3  {code:7s} ok: seg2 at (") and " mm, tilt " in rest
+        assert rest.endswith("ETA 0m00s" if k == 2 else "s") and "; ETA " in rest
+    assert any(g.endswith("start: 0 of 3 steps done") for g in got)
+    assert any("rest check: ok" in g for g in got) and any("end: 3 of 3 steps done" in g for g in got)
+    assert "\r" not in err and "step/s" not in err  # no tqdm bar without a terminal
+    assert got[-2:] == [f"  ruanvision predict --out {out / 'predicted.csv'}",
+                        f"  ruanvision report {out} {out / 'predicted.csv'} --out {out / 'report'}"]
+
+
+def test_a_full_bar_says_done_not_the_last_stage(monkeypatch):
+    import io
+
+    from ruanvision.campaign.documents import Stage, StepEnded, StepStarted
+    from ruanvision.campaign.plan import build_plan
+    from ruanvision.commands.campaign import ProgressBar
+    from ruanvision.configs import Configuration
+    from ruanvision.rig import resolve_rig
+
+    rig = resolve_rig(None)
+    plan = build_plan(2, rig.campaign, [Configuration.parse("A/0"), Configuration.parse("B/0")])
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    bar = ProgressBar(plan, 0, enabled=True)
+    for step, eta in zip(plan.steps, (20.0, 1.0), strict=True):
+        bar(StepStarted(step, eta))
+        bar(Stage(step, "cool", eta))
+        bar(StepEnded(step, None, eta - 1.0 if eta > 1 else 0.0))
+        if step.index == 0:
+            assert bar.bar.postfix == "ETA 0m19s"  # the rest of the plan, not the stage passed
+    bar.close()
+    last = err.getvalue().rsplit("\r", 1)[-1]
+    assert "2/2" in last and "done" in last and "cool" not in last and "ETA" not in last

@@ -25,6 +25,7 @@ Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..configs import Configuration, spring_names
+from ..errors import CampaignError
 from ..geometry.camera import CameraGroup
 from ..rig import Rig
 from .documents import CapturedFrame, Document, Event, Measurement, Plan
@@ -74,8 +76,34 @@ def blueprint(rig: Rig) -> rrb.Blueprint:
     )
 
 
+def recording_disabled(path: Path | str) -> str:
+    """The one line for ``RERUN=off`` (the Rerun SDK's own switch) where a recording is part of
+    what a command writes."""
+    return (f"RERUN={os.environ.get('RERUN', '')} in the environment switches the Rerun SDK off, so "
+            f"{path} would not be written, and it is part of the campaign's record (its copy of "
+            "every frame, what review and reprocess read): unset RERUN (or set RERUN=on) and run "
+            "again")
+
+
 def _rgb(rig: Rig) -> list[tuple[int, int, int]]:
     return [m.color_rgb for m in rig.markers]
+
+
+def log_scene(rec: rr.RecordingStream, rig: Rig) -> None:
+    """The rig's fixed scene (static): the world frame, the base, every camera's pose and lens."""
+    # The rig's world frame: x, y horizontal, +z down along the hanging robot.
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+    r = rig.robot.diameter_mm
+    rec.log("world/base", rr.Cylinders3D(lengths=[25.0], radii=[r], centers=[[0, 0, -12.5]],
+                                         colors=[(96, 98, 104)]), static=True)
+    for cam in CameraGroup.from_rig(rig):
+        rec.log(f"world/cameras/{cam.name}",
+                rr.Transform3D(translation=cam.tvec_mm, mat3x3=cam.R,
+                               relation=rr.TransformRelation.ChildFromParent), static=True)
+        rec.log(f"world/cameras/{cam.name}/image",
+                rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.size_px),
+                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=150.0),
+                static=True)
 
 
 class RecordingWriter:
@@ -91,6 +119,8 @@ class RecordingWriter:
         self.path = path
         self.rig = rig
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        if not rr.is_enabled(self.rec):
+            raise CampaignError(recording_disabled(path))
         self.rec.save(str(path), default_blueprint=blueprint(rig))
         self.rec.send_recording_name(name)
         self._frame = 0
@@ -107,19 +137,7 @@ class RecordingWriter:
         rec.log(CAMPAIGN_ENTITY, rr.AnyValues(format=RECORDING_FORMAT, name=str(header.get("name", "")),
                                               header=json.dumps(header, separators=(",", ":"))),
                 static=True)
-        # The rig's world frame: x, y horizontal, +z down along the hanging robot.
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
-        r = self.rig.robot.diameter_mm
-        rec.log("world/base", rr.Cylinders3D(lengths=[25.0], radii=[r], centers=[[0, 0, -12.5]],
-                                             colors=[(96, 98, 104)]), static=True)
-        for cam in CameraGroup.from_rig(self.rig):
-            rec.log(f"world/cameras/{cam.name}",
-                    rr.Transform3D(translation=cam.tvec_mm, mat3x3=cam.R,
-                                   relation=rr.TransformRelation.ChildFromParent), static=True)
-            rec.log(f"world/cameras/{cam.name}/image",
-                    rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.size_px),
-                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=150.0),
-                    static=True)
+        log_scene(rec, self.rig)
         for marker, rgb in zip(self.rig.markers, _rgb(self.rig), strict=True):
             for plot in ("tilt_deg", "reprojection_px"):
                 rec.log(f"plots/{plot}/{marker.name}",
@@ -129,7 +147,8 @@ class RecordingWriter:
         self.rec.log("log", rr.TextLog(text, level=level))
 
     def log_settle(self, t_wall: float, movement_mm: float) -> None:
-        self.rec.set_time("capture_time", timestamp=t_wall)
+        if np.isfinite(t_wall):
+            self.rec.set_time("capture_time", timestamp=t_wall)
         if np.isfinite(movement_mm):
             self.rec.log("plots/settle_mm", rr.Scalars([movement_mm]))
 
@@ -140,7 +159,8 @@ class RecordingWriter:
         names = self.rig.marker_names
         rec.set_time("step", sequence=index)
         rec.set_time("frame", sequence=self._frame)
-        rec.set_time("capture_time", timestamp=frame.wall_time)
+        if np.isfinite(frame.wall_time):  # unknown in a record that lost it: the frame still shows
+            rec.set_time("capture_time", timestamp=frame.wall_time)
         self._frame += 1
         for cam_name, data in jpegs.items():
             rec.log(f"world/cameras/{cam_name}/image",
@@ -239,6 +259,11 @@ class RerunRecording:
             writer.log_step(doc.record, doc.backbone_mm)
         elif isinstance(doc, Event):
             writer.log_text(doc.log_text, level=doc.level)
+
+    def flush(self) -> None:
+        """Everything logged so far is in the file (before it is swapped in)."""
+        if self.writer is not None:
+            self.writer.rec.flush()
 
     def close(self) -> None:
         if self.writer is not None:

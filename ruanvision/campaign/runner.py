@@ -16,9 +16,10 @@ springs are switched off first.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -34,8 +35,9 @@ from ..rig import Rig
 from ..tracking import FrameResult
 from . import measure
 from .documents import CapturedFrame, Document, Measurement, Stage, StepEnded, StepStarted
+from .folder import digest
 from .journal import now_iso
-from .outputs import frame_files
+from .outputs import frame_file, frame_files
 from .plan import Action, Capture, Cool, Heat, Plan, Release, Settle, Step
 from .records import Attempt, FrameRecord, SettleSample, StepRecord, TrackedMarker
 
@@ -105,6 +107,7 @@ class Runner:
                     kept = [CapturedFrame(step.index, rec, {name: _jpeg(img, q)
                                                             for name, img in frames.images.items()})
                             for frames, rec in captured]
+                    record = with_digests(record, kept)
                     after = _Attempt(released_at=self.clock.now())
                     for doc in kept:
                         self.emit(doc)
@@ -114,8 +117,9 @@ class Runner:
                         result.failed.append(step.index)
                     for action in _after_release(step.actions):
                         self._execute(step, action, after)
-                    self.emit(StepEnded(step, record))
                 self._step_wall_s.append(time.monotonic() - t0)
+                with self._still():
+                    self.emit(StepEnded(step, record, self.eta_s(step, after=True)))
         finally:
             self._safe_off()
         return result
@@ -130,11 +134,13 @@ class Runner:
         if delay > 0:
             self.clock.sleep(delay)
 
-    def eta_s(self, step: Step) -> float:
-        """Wall seconds left: the plan's robot time at the clock's speed, or the pace so far."""
+    def eta_s(self, step: Step, *, after: bool = False) -> float:
+        """Wall seconds left from ``step`` on (``after``: once it is done): the plan's robot
+        time at the clock's speed, or the pace so far."""
+        start = step.index + 1 if after else step.index
         if self._step_wall_s:
-            return float(np.median(self._step_wall_s)) * (len(self.plan.steps) - step.index)
-        return self.plan.duration_s(start=step.index) / getattr(self.clock, "speed", 1.0)
+            return float(np.median(self._step_wall_s)) * (len(self.plan.steps) - start)
+        return self.plan.duration_s(start=start) / getattr(self.clock, "speed", 1.0)
 
     def _stage(self, step: Step, name: str) -> None:
         with self._still():
@@ -375,6 +381,12 @@ def _until_release(actions: tuple[Action, ...]) -> tuple[Action, ...]:
 
 def _after_release(actions: tuple[Action, ...]) -> tuple[Action, ...]:
     return actions[len(_until_release(actions)):]
+
+
+def with_digests(record: StepRecord, kept: Sequence[CapturedFrame]) -> StepRecord:
+    """``record`` with the size and SHA-256 of every JPEG its step keeps (checked on resume)."""
+    return dataclasses.replace(record, frame_digests={
+        frame_file(cam, doc.record.frame): digest(data) for doc in kept for cam, data in doc.jpegs.items()})
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:
