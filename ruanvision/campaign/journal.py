@@ -150,15 +150,20 @@ def check_step(rec: Mapping[str, Any], header: Mapping[str, Any]) -> str | None:
         return f"step index {_short(value)} is not a whole number" if "index" in rec else \
             "a step record without an index"
     index = int(value)
-    if not 0 <= index < len(plan):
-        return f"step index {index} is not a step of the plan (0 to {len(plan) - 1})"
-    want = plan[index]
-    if rec.get("config") != want["config"]:
-        return (f"step {index} is recorded as configuration {_short(rec.get('config'))}, but the "
-                f"plan's step {index} is {want['config']!r}")
-    if rec.get("repeat", 1) != want["repeat"]:
-        return (f"step {index} is recorded as repeat {_short(rec.get('repeat'))}, but the plan's "
-                f"is {want['repeat']}")
+    if "reach" in header and not plan:
+        # reach --go plans one step at a time: its steps are its iterations, numbered from 0.
+        if index < 0:
+            return f"step index {index} is not an iteration of the reach (0 or more)"
+    else:
+        if not 0 <= index < len(plan):
+            return f"step index {index} is not a step of the plan (0 to {len(plan) - 1})"
+        want = plan[index]
+        if rec.get("config") != want["config"]:
+            return (f"step {index} is recorded as configuration {_short(rec.get('config'))}, but the "
+                    f"plan's step {index} is {want['config']!r}")
+        if rec.get("repeat", 1) != want["repeat"]:
+            return (f"step {index} is recorded as repeat {_short(rec.get('repeat'))}, but the plan's "
+                    f"is {want['repeat']}")
     if rec.get("status") not in ("ok", "failed"):
         return f"step {index} has status {_short(rec.get('status'))}, not 'ok' or 'failed'"
     frames = rec.get("frames")
