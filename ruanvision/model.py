@@ -310,6 +310,12 @@ class LearnedModel:
     def robot(self) -> PccRobot:
         return PccRobot.from_rig(self.rig)
 
+    def lowest_duty(self, spring: str) -> float:
+        """The lowest duty above 0 the model measured ``spring`` at (1 when only at full power):
+        below it, down to 0, the activation curve is a guess (the alloy's dead zone)."""
+        knots = self.curves[spring].duty
+        return float(knots[1]) if len(knots) > 2 else 1.0
+
     def activations(self, duty: F64) -> F64:
         d = np.atleast_2d(np.asarray(duty, dtype=float))
         return np.column_stack([self.curves[sp](d[:, j]) for j, sp in enumerate(self.springs)])
@@ -489,8 +495,9 @@ def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: 
     """The configuration and duties whose predicted end effector is nearest ``target_mm`` (and
     its orientation, weighted ``mm_per_deg`` mm per degree, when a tilt is given).
 
-    Every safe configuration is sampled at random duties (PWM springs; the others at full
-    power), the best few refined by bounded least squares. With ``start`` (the answer for a
+    Every safe configuration is sampled at random duties (PWM springs, between the lowest
+    duty each was measured at and full power; the others at full power), the best few
+    refined by bounded least squares within the same bounds. With ``start`` (the answer for a
     nearby target), its configuration is refined from its duties first, and kept unless the
     search finds a prediction nearer by more than a millimetre: a closed loop then moves
     the duties smoothly instead of jumping between configurations.
@@ -511,7 +518,8 @@ def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: 
         D = np.zeros((k, len(springs)))
         D[:, on] = 1.0
         if free:
-            D[:, free] = rng.uniform(0.3, 1.0, size=(k, len(free)))
+            lows = np.array([model.lowest_duty(springs[j]) for j in free])
+            D[:, free] = rng.uniform(lows, 1.0, size=(k, len(free)))
             D[0, free] = 1.0
         candidates += [(config, d) for d in D]
     candidates.append((Configuration.rest(n), np.zeros(len(springs))))
@@ -553,7 +561,11 @@ def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: 
                         r.append(mm_per_deg * np.degrees(ax - want))
                 return np.concatenate(r)
 
-            sol = least_squares(residual, d0[free], bounds=(0.0, 1.0), diff_step=1e-3, xtol=1e-8)
+            # Duties only where the model measured the spring: below its lowest level the alloy
+            # barely moves and the model cannot tell how little (a spring there is as good as off).
+            lows = np.array([model.lowest_duty(springs[j]) for j in free])
+            sol = least_squares(residual, np.clip(d0[free], lows, 1.0), bounds=(lows, 1.0 + 1e-12),
+                                diff_step=1e-3, xtol=1e-8)
             d[free] = sol.x
         c = float(costs(d[None])[0][0]) + (1.0 if start is not None and i != best_i[0] else 0.0)
         if best is None or c < best[0]:

@@ -1,15 +1,18 @@
 """Reach closed by the cameras: duties from the learned model, driven, measured, corrected.
 
-Each iteration asks the model (:mod:`ruanvision.model`) for the configuration and
-duties that bring the end effector to an *aim*, measures them as a campaign step
-(heat at the duties, settle, capture and track, release, cool to rest: the same
-runner, the same safety rules, the same journal), and moves the aim by the
-measured miss (``aim += target - measured``), so that the model's own error is
-taken out. It stops when the end effector is within the tolerance, after the
-most iterations allowed, or says why it stopped: the target is outside the
-workspace (the convex hull of the points the model was fitted on, or farther
-than the model can reach), a spring's on-time limit cut a measurement, the
-measurement failed, or the miss stopped shrinking.
+The model (:mod:`ruanvision.model`) picks the configuration and duties for the
+target; each iteration measures them as a campaign step (heat at the duties,
+settle, capture and track, release, cool to rest: the same runner, the same
+safety rules, the same journal) and corrects the duties from the measured miss:
+quasi-Newton in duty space, the model's sensitivity to start with, updated by what
+each measured move really did (Broyden), within a trust region (a move that made
+the miss worse is taken back and the next one from the best duties is half as
+long; one that helped lets the region grow again). Duties stay between the lowest
+level the model measured each spring at and full power. It stops when the end
+effector is within the tolerance, after the most iterations allowed, or says why
+it stopped: the target is outside the workspace (the convex hull of the points
+the model was fitted on, or farther than the model can reach), a spring's on-time
+limit cut a measurement, the measurement failed, or the miss stopped shrinking.
 
 The folder is a campaign's (``journal.jsonl``, ``frames/``, ``campaign.rrd``,
 ``measurements.csv``): one step per iteration, and a ``reach`` event per
@@ -38,8 +41,13 @@ from .workspaces import json_safe
 
 #: The model's nearest point this far from the aim (in tolerances) means "outside the workspace".
 _UNREACHABLE_TOLERANCES = 5.0
-#: The miss must shrink by this much (mm) within two iterations, or the loop has stalled.
+#: The miss must shrink by this much (mm) to count as an improvement; after _STALLS moves in
+#: a row without one, or with the trust region below _MIN_MOVE, the loop has stalled.
 _MIN_GAIN_MM = 0.05
+_STALLS = 3
+#: The largest change of a duty in one move (0-1), and the smallest worth measuring.
+_MAX_MOVE = 0.25
+_MIN_MOVE = 0.02
 
 
 @dataclass(frozen=True)
@@ -108,19 +116,20 @@ def _jacobian(model: LearnedModel, d: np.ndarray, free: list[int], h: float = 0.
     return np.column_stack(cols)
 
 
-def _step(J: np.ndarray, d: np.ndarray, miss: np.ndarray, max_move: float = 0.25) -> np.ndarray:
-    """Duties that move by ``miss`` under ``J``: bounded least squares, within 0-1 and
-    ``max_move`` of where they are (the map is only locally linear)."""
+def _step(J: np.ndarray, d: np.ndarray, miss: np.ndarray, max_move: float = 0.25,
+          lowest: np.ndarray | float = 0.0) -> np.ndarray:
+    """Duties that move by ``miss`` under ``J``: bounded least squares, within ``lowest``-1
+    and ``max_move`` of where they are (the map is only locally linear)."""
     from scipy.optimize import lsq_linear
 
-    lo = np.maximum(0.0, d - max_move) - d
+    lo = np.maximum(lowest, d - max_move) - d
     hi = np.minimum(1.0, d + max_move) - d
     ok = hi > lo
     delta = np.zeros_like(d)
     if ok.any():
         sol = lsq_linear(J[:, ok], miss, bounds=(lo[ok], np.maximum(hi[ok], lo[ok] + 1e-12)))
         delta[ok] = sol.x
-    return np.clip(d + delta, 0.0, 1.0)
+    return np.clip(d + delta, lowest, 1.0)
 
 
 def reach_step(index: int, answer: Inverse, plan_settings: Any) -> Step:
@@ -203,6 +212,11 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
     stalled = 0
     J: np.ndarray | None = None
     last: tuple[np.ndarray, np.ndarray] | None = None
+    # A trust region in duty space: a move that made the miss worse is taken back (the next
+    # move starts from the best duties measured) and the region halves; one that helped lets
+    # it grow again. The alloy's response to duty is steep, so the linear step can overshoot.
+    best_at: tuple[np.ndarray, np.ndarray] | None = None
+    radius = _MAX_MOVE
     for k in range(max_iterations):
         duty = {sp: float(round(d[springs.index(sp)], 4)) for sp in config.springs}
         step = reach_step(k, Inverse(config, duty, answer.position_mm, answer.tilt_deg, answer.direction_deg,
@@ -237,18 +251,20 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
         if miss <= tolerance_mm:
             result.reached = True
             return
+        p = np.asarray(measured, dtype=float)
         if miss < best - _MIN_GAIN_MM:
-            best, stalled = miss, 0
+            best, stalled, best_at = miss, 0, (d.copy(), p)
+            radius = min(_MAX_MOVE, 2.0 * radius)
         else:
             stalled += 1
-            if stalled >= 2:
+            radius *= 0.5
+            if stalled >= _STALLS or radius < _MIN_MOVE:
                 result.stopped = f"no improvement: the miss stays at {best:.2f} mm or more"
                 return
         if not free:
             result.stopped = (f"no improvement possible: {config.code}'s springs have no PWM, so their "
                               f"duties cannot be corrected (miss {miss:.2f} mm)")
             return
-        p = np.asarray(measured, dtype=float)
         # Quasi-Newton in duty space: the model's sensitivity to start, then corrected by what
         # each move really did (Broyden), so a model that is off in gain still converges.
         if J is None:
@@ -258,7 +274,9 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
             if float(dd @ dd) > 1e-10:
                 J = J + np.outer(dp - J @ dd, dd) / float(dd @ dd)
         last = (d.copy(), p)
-        d = d.copy()
-        d[free] = _step(J, d[free], target - p)
+        assert best_at is not None
+        d = best_at[0].copy()
+        d[free] = _step(J, d[free], target - best_at[1], max_move=radius,
+                        lowest=np.array([model.lowest_duty(springs[j]) for j in free]))
     result.stopped = f"{max_iterations} iteration(s) without coming within {tolerance_mm:g} mm"
 
