@@ -7,8 +7,9 @@ safety rules, the same journal) and corrects the duties from the measured miss:
 quasi-Newton in duty space, the model's sensitivity to start with, updated by what
 each measured move really did (Broyden), within a trust region (a move that made
 the miss worse is taken back and the next one from the best duties is half as
-long; one that helped lets the region grow again). Duties stay between the lowest
-level the model measured each spring at and full power. It stops when the end
+long; one that helped lets the region grow again). The model's own choice keeps
+each duty between the lowest level it measured the spring at and full power; the
+corrections, measured, may go below. It stops when the end
 effector is within the tolerance, after the most iterations allowed, or says why
 it stopped: the target is outside the workspace (the convex hull of the points
 the model was fitted on, or farther than the model can reach), a spring's on-time
@@ -276,7 +277,8 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
         last = (d.copy(), p)
         assert best_at is not None
         d = best_at[0].copy()
-        d[free] = _step(J, d[free], target - best_at[1], max_move=radius,
-                        lowest=np.array([model.lowest_duty(springs[j]) for j in free]))
+        # Below the lowest level the model measured a spring at, its guess of the alloy is poor,
+        # but a measured move there is not: the corrections may go down to off.
+        d[free] = _step(J, d[free], target - best_at[1], max_move=radius)
     result.stopped = f"{max_iterations} iteration(s) without coming within {tolerance_mm:g} mm"
 
