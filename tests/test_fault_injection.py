@@ -359,7 +359,7 @@ def test_a_damaged_kept_frame_names_the_step_and_camera(sim_rig):
 
 # -- defect 8: rig check judges the rig as a whole ------------------------------------------
 
-SHORTENING = "spring_shortening_mm = [[3.11, 2.88, 3.06], [7.35, 10.79, 8.41]]"
+SHORTENING = "spring_shortening_mm = [[0.47, 5.1, 0.73], [0.0, 10.12, 7.85]]"
 SIDE_RVEC = "rvec = [-1.2091996, -1.2091996, -1.2091996]"
 FRONT_K = "[[1500.0, 0.0, 640.0]"
 
@@ -373,7 +373,7 @@ ERRORS = [  # (what, old, new, key and start of the message)
     ("two near-identical hues", "color_rgb = [30, 80, 225]", "color_rgb = [220, 42, 35]",
      "markers[1].color_rgb: marker 'seg2' [220, 42, 35] and marker 'seg1' [220, 40, 35] are too close"),
     ("[sim] shortening longer than the segment", SHORTENING,
-     "spring_shortening_mm = [[100.0, 100.0, 100.0], [7.35, 10.79, 8.41]]",
+     "spring_shortening_mm = [[100.0, 100.0, 100.0], [0.0, 10.12, 7.85]]",
      "sim.spring_shortening_mm: segment 1: two springs would shorten it by 200 mm"),
     ("both cameras at one pose", SIDE_RVEC, "rvec = [-1.5707963, 0.0, 0.0]",
      "cameras.side.tvec_mm: cameras front and side are at one place"),
@@ -433,7 +433,7 @@ def test_rig_check_refuses_a_rig_that_cannot_work(tmp_path, capsys, sim_rig_text
 
 WARNINGS = [
     ("a camera that loses the bent robot", "tvec_mm = [0.0, -85.0, 460.0]", "tvec_mm = [150.0, -85.0, 460.0]",
-     "cameras.front: camera front loses part of the robot or its rings in 17 of 73 shapes"),
+     "cameras.front: camera front loses part of the robot or its rings in 18 of 73 shapes"),
     ("close hues", "color_rgb = [30, 80, 225]", "color_rgb = [220, 70, 35]",
      "markers[1].color_rgb: marker 'seg2' [220, 70, 35] is close in hue to marker 'seg1'"),
     ("views 4 degrees apart", SIDE_RVEC + "\ntvec_mm = [0.0, -85.0, 460.0]",
