@@ -7,7 +7,9 @@ safety rules, the same journal) and corrects the duties from the measured miss:
 quasi-Newton in duty space, the model's sensitivity to start with, updated by what
 each measured move really did (Broyden), within a trust region (a move that made
 the miss worse is taken back and the next one from the best duties is half as
-long; one that helped lets the region grow again). The model's own choice keeps
+long; one that helped lets the region grow again). A loop that stalls asks the
+model once more, for an aim moved by the best measured miss (it may choose another
+configuration), and starts afresh from there. The model's own choice keeps
 each duty between the lowest level it measured the spring at and full power; the
 corrections, measured, may go below. It stops when the end
 effector is within the tolerance, after the most iterations allowed, or says why
@@ -49,6 +51,8 @@ _STALLS = 3
 #: The largest change of a duty in one move (0-1), and the smallest worth measuring.
 _MAX_MOVE = 0.25
 _MIN_MOVE = 0.02
+#: Times a stalled loop asks the model again (for an aim moved by the miss) before giving up.
+_REPLANS = 1
 
 
 @dataclass(frozen=True)
@@ -218,6 +222,7 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
     # it grow again. The alloy's response to duty is steep, so the linear step can overshoot.
     best_at: tuple[np.ndarray, np.ndarray] | None = None
     radius = _MAX_MOVE
+    aim, replans, overall = target.copy(), _REPLANS, math.inf
     for k in range(max_iterations):
         duty = {sp: float(round(d[springs.index(sp)], 4)) for sp in config.springs}
         step = reach_step(k, Inverse(config, duty, answer.position_mm, answer.tilt_deg, answer.direction_deg,
@@ -253,6 +258,7 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
             result.reached = True
             return
         p = np.asarray(measured, dtype=float)
+        overall = min(overall, miss)
         if miss < best - _MIN_GAIN_MM:
             best, stalled, best_at = miss, 0, (d.copy(), p)
             radius = min(_MAX_MOVE, 2.0 * radius)
@@ -260,8 +266,21 @@ def _loop(model: LearnedModel, hardware: session.Hardware, emit: Callable[[Docum
             stalled += 1
             radius *= 0.5
             if stalled >= _STALLS or radius < _MIN_MOVE:
-                result.stopped = f"no improvement: the miss stays at {best:.2f} mm or more"
-                return
+                if replans == 0 or best_at is None:
+                    result.stopped = f"no improvement: the miss stays at {overall:.2f} mm or more"
+                    return
+                # Stuck (a duty at its bound, too few free springs for the target): ask the
+                # model once more, for an aim moved by the best measured miss, so that it may
+                # choose another configuration; the search starts afresh from there.
+                replans -= 1
+                aim = aim + (target - best_at[1])
+                answer = inverse(model, aim, tilt_deg=tilt_deg, direction_deg=direction_deg,
+                                 mm_per_deg=mm_per_deg)
+                config = answer.config
+                free = [springs.index(sp) for sp in config.springs if sp in model.pwm]
+                d = answer.duty_vector(springs)
+                best, stalled, best_at, J, last, radius = math.inf, 0, None, None, None, _MAX_MOVE
+                continue
         if not free:
             result.stopped = (f"no improvement possible: {config.code}'s springs have no PWM, so their "
                               f"duties cannot be corrected (miss {miss:.2f} mm)")
