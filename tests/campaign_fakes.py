@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ruanvision.campaign.plan import Plan, Step, build_hysteresis_plan
 from ruanvision.configs import Configuration, check_mask
 from ruanvision.errors import DriverDisconnected
 from ruanvision.geometry.camera import Camera
@@ -196,3 +197,13 @@ def pure_pcc_rig(rig, **sim_changes):
            "hysteresis_bend_deg": 0.0, "spring_direction_offset_deg": ((0.0,) * 3,) * n,
            "spring_pair_gain": ((1.0,) * 3,) * n, "bend_taper": (0.0,) * n}
     return rig_with_sim(rig, **{**pcc, **sim_changes})
+
+
+def two_sides_plan(settings):
+    """Rest, 1A at 50 % from rest (loading), then 1A at full power held into 50 % (unloading):
+    the smallest plan that measures a point from two sides."""
+    plan = build_hysteresis_plan(2, settings, levels_pct=(50, 100))
+    i = next(i for i, st in enumerate(plan.steps) if st.holds)
+    loading = next(st for st in plan.steps if st.point == "A/0@1A=50" and not st.holds)
+    steps = [plan.steps[0], loading, plan.steps[i], plan.steps[i + 1]]
+    return Plan(tuple(Step(k, st.config, 1, st.actions) for k, st in enumerate(steps)), plan.settings)

@@ -11,12 +11,12 @@ import pytest
 from ruanvision import dataset as ds
 from ruanvision.campaign import session
 from ruanvision.campaign.journal import read_journal
-from ruanvision.campaign.plan import Plan, Step, build_hysteresis_plan, build_plan
+from ruanvision.campaign.plan import build_plan
 from ruanvision.cli import main
 from ruanvision.clock import ManualClock
 from ruanvision.configs import Configuration
 from ruanvision.sim.robot import SimRobot
-from tests.campaign_fakes import BlankCameraSource, FakeDriver, TruthTracker, pure_pcc_rig
+from tests.campaign_fakes import BlankCameraSource, FakeDriver, TruthTracker, pure_pcc_rig, two_sides_plan
 
 CODES = ("0/0", "A/0", "B/0", "0/AB", "A/BC", "CA/C")
 
@@ -164,11 +164,7 @@ def from_two_sides(tmp_path_factory, sim_rig):
     held into 50 %): duties, hysteresis.csv and hysteresis_loops.csv."""
     from tests.test_campaign_runner import make_hardware
 
-    plan = build_hysteresis_plan(2, sim_rig.campaign, levels_pct=(50, 100))
-    i = next(i for i, st in enumerate(plan.steps) if st.holds)
-    loading = next(st for st in plan.steps if st.point == "A/0@1A=50" and not st.holds)
-    steps = [plan.steps[0], loading, plan.steps[i], plan.steps[i + 1]]
-    plan = Plan(tuple(Step(k, st.config, 1, st.actions) for k, st in enumerate(steps)), plan.settings)
+    plan = two_sides_plan(sim_rig.campaign)
     hw, *_ = make_hardware(sim_rig)
     folder = tmp_path_factory.mktemp("sides") / "h"
     session.run(session.create(folder, sim_rig, plan, hw.description), hw)

@@ -19,6 +19,7 @@ from ruanvision.campaign.plan import (
 )
 from ruanvision.configs import Configuration
 from ruanvision.errors import CampaignError
+from tests.campaign_fakes import two_sides_plan
 from tests.test_campaign_runner import make_hardware
 
 
@@ -85,12 +86,8 @@ def test_a_held_step_carries_its_on_time_into_the_next_for_the_limit_check(sim_r
 
 
 def test_the_runner_holds_springs_through_a_path_and_sets_duties_before_switching(tmp_path, sim_rig):
-    plan = build_hysteresis_plan(2, sim_rig.campaign, levels_pct=(50, 100))
-    i = next(i for i, st in enumerate(plan.steps) if st.holds)
     # rest, the spring at 50 % from rest (loading), then 100 % held into 50 % (unloading)
-    loading = next(st for st in plan.steps if st.point == "A/0@1A=50" and not st.holds)
-    steps = [plan.steps[0], loading, plan.steps[i], plan.steps[i + 1]]
-    plan = Plan(tuple(Step(k, st.config, 1, st.actions) for k, st in enumerate(steps)), plan.settings)
+    plan = two_sides_plan(sim_rig.campaign)
     hw, driver, _tracker, _ = make_hardware(sim_rig)
     camp = session.create(tmp_path / "h", sim_rig, plan, hw.description)
     assert session.run(camp, hw).failed == []
@@ -123,11 +120,7 @@ def test_the_runner_holds_springs_through_a_path_and_sets_duties_before_switchin
 
 
 def test_the_report_has_a_hysteresis_section_and_the_loops(tmp_path, sim_rig):
-    plan = build_hysteresis_plan(2, sim_rig.campaign, levels_pct=(50, 100))
-    i = next(i for i, st in enumerate(plan.steps) if st.holds)
-    loading = next(st for st in plan.steps if st.point == "A/0@1A=50" and not st.holds)
-    steps = [plan.steps[0], loading, plan.steps[i], plan.steps[i + 1]]
-    plan = Plan(tuple(Step(k, st.config, 1, st.actions) for k, st in enumerate(steps)), plan.settings)
+    plan = two_sides_plan(sim_rig.campaign)
     hw, *_ = make_hardware(sim_rig)
     session.run(session.create(tmp_path / "h", sim_rig, plan, hw.description), hw, check_rest=False)
 
