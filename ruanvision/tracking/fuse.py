@@ -323,6 +323,18 @@ class _Problem:
         self._pair_of = np.zeros(cand.shape, dtype=np.int64)
         self._pair_of[rows, cols] = np.arange(len(rows))
         self._d4 = np.full(cand.shape, np.inf)
+        # What the evaluations gather again and again, gathered once: the
+        # curves' camera poses, the pairs' points and curve kinds, and each
+        # point's camera pose (a point's candidate curves are its own marker's
+        # and view's).
+        self._cur_R, self._cur_t = self.R[self.cur_v], self.t[self.cur_v]
+        self._cur_arc = self.cur_type == _ARC
+        self._pair_q = self.q[self.pair_pt]
+        self._pair_arc = self._cur_arc[self.pair_cur]
+        self._pair_arcf = self._pair_arc.astype(np.float64)
+        self._pt_R, self._pt_t = self.R[self.pt_v], self.t[self.pt_v]
+        self._mk_x: bytes | None = None
+        self._mk: tuple[F64, ...] = ()
         # Points are stored marker by marker: each marker's rows are a slice.
         bounds = np.searchsorted(self.pt_m, np.arange(self.M + 1))
         self.slices = [slice(int(bounds[m]), int(bounds[m + 1])) for m in range(self.M)]
@@ -368,12 +380,23 @@ class _Problem:
     def _markers(self, x: F64) -> tuple[F64, F64, F64, F64, F64]:
         """(10M,) parameters -> centre, axis, bend vector (M, 3), half-width (M,)
         and the band's and the body's radii (M, 2)."""
-        P = x.reshape(self.M, _N_PAR)
-        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
-        u = raw / np.sqrt(_dot(raw, raw))[:, None]
-        e1, e2 = _frame_about(u, self.t1)
-        bend = P[:, 6:7] * e1 + P[:, 7:8] * e2
-        return P[:, 0:3], u, bend, P[:, 5], P[:, _R:_RB + 1]
+        return self._marker_state(x)[:5]  # type: ignore[return-value]
+
+    def _marker_state(self, x: F64) -> tuple[F64, ...]:
+        """:meth:`_markers`, then the axis's raw vector's norm (M, 1) and the bend
+        frame e1, e2 (M, 3): computed once per ``x`` (the residuals, the Jacobian
+        and the covariances all ask)."""
+        key = x.tobytes()
+        if self._mk_x != key:
+            P = x.reshape(self.M, _N_PAR)
+            raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
+            norm = np.sqrt(_dot(raw, raw))[:, None]
+            u = raw / norm
+            e1, e2 = _frame_about(u, self.t1)
+            bend = P[:, 6:7] * e1 + P[:, 7:8] * e2
+            self._mk_x = key
+            self._mk = (P[:, 0:3].copy(), u, bend, P[:, 5].copy(), P[:, _R:_RB + 1].copy(), norm, e1, e2)
+        return self._mk
 
     def _curves(self, x: F64) -> dict[str, F64]:
         """Every curve (K of them) in one parametric form, camera frame:
@@ -382,7 +405,7 @@ class _Problem:
         (0, tau) for silhouettes (tau mm along the axis); plus what the inside
         test and the Jacobian need."""
         c, u, bend, h, radius = self._markers(x)
-        m, v = self.cur_m, self.cur_v
+        m = self.cur_m
         a = self.cur_k * h[m]  # arc length from the band centre to the curve's cross-section
         cm, um, bm = c[m], u[m], bend[m]
         ka = np.sqrt(_dot(bm, bm)) * a
@@ -391,14 +414,14 @@ class _Problem:
         Xw = cm + s1[:, None] * um + s2[:, None] * bm
         Tw = np.cos(ka)[:, None] * um + s1[:, None] * bm
         Tw /= np.sqrt(_dot(Tw, Tw))[:, None]
-        Rv = self.R[v]
-        Xc = np.einsum("kij,kj->ki", Rv, Xw) + self.t[v]
+        Rv = self._cur_R
+        Xc = np.einsum("kij,kj->ki", Rv, Xw) + self._cur_t
         Tc = np.einsum("kij,kj->ki", Rv, Tw)
         perp = _dot(Xc, Tc)[:, None] * Tc - Xc
         d = np.sqrt(_dot(perp, perp))
         n0 = perp / np.maximum(d, 1e-12)[:, None]
         n1 = _cross(Tc, n0)
-        arc = self.cur_type == _ARC
+        arc = self._cur_arc
         same_side = np.where(self.cur_in * _dot(Xc, Tc) <= 0, 1.0, -1.0)
         # A band standing proud of the body ends in a step: a camera on the
         # step's side sees the band's colour reach down the step to the body's
@@ -420,9 +443,10 @@ class _Problem:
                 "w1": w1, "w2": w2, "Xw": Xw, "Tw": Tw, "beta": beta, "Xc": Xc,
                 "n0": n0, "n1": n1, "own": own}
 
-    @staticmethod
-    def _gather(cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
-        return {k: cur[k][ci] for k in ("A", "B", "C", "arcf", "bmax")}
+    def _gather(self, cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
+        g = {k: cur[k][ci] for k in ("A", "B", "C", "bmax")}
+        g["arcf"] = self._pair_arcf
+        return g
 
     @staticmethod
     def _at(g: dict[str, F64], tau: F64) -> tuple[F64, F64, F64]:
@@ -448,7 +472,7 @@ class _Problem:
         img = pts[..., :2] / pts[..., 2:3]
         diff = img[ci] - q[:, None]
         best = np.argmin(np.einsum("ngd,ngd->ng", diff, diff), axis=1)
-        return np.where(self.cur_type[ci] == _ARC, tg[ci, best], 0.0)
+        return np.where(self._pair_arc, tg[ci, best], 0.0)
 
     def _closest(self, g: dict[str, F64], q: F64, tau: F64, steps: int
                  ) -> tuple[F64, F64, F64, F64]:
@@ -495,7 +519,7 @@ class _Problem:
     def _geometry(self, x: F64, key: bytes) -> None:
         cur = self._curves(x)
         ci = self.pair_cur
-        q = self.q[self.pair_pt]
+        q = self._pair_q
         g = self._gather(cur, ci)
         if not self._tau_ready:
             tau, X, m, dm = self._closest(g, q, self._grid_start(cur, ci, q), _NEWTON)
@@ -557,11 +581,10 @@ class _Problem:
         mx, my = X[:, 0] / z, X[:, 1] / z
         gcam = np.column_stack([nrm[:, 0] / z, nrm[:, 1] / z,
                                 -(nrm[:, 0] * mx + nrm[:, 1] * my) / z])
-        v = self.cur_v[ci]
-        Rv = self.R[v]
+        Rv = self._pt_R
         gw = np.einsum("nji,nj->ni", Rv, gcam)  # world-frame gradient of the distance
-        Xw = np.einsum("nji,nj->ni", Rv, X - self.t[v])
-        pm = self.cur_m[ci]
+        Xw = np.einsum("nji,nj->ni", Rv, X - self._pt_t)
+        pm = self.pt_m
         c, u, bend, h, _ = self._markers(x)
         omega, e = self._rates(x)
         J = np.empty((len(ci), _N_PAR))
@@ -613,15 +636,11 @@ class _Problem:
     def _rates(self, x: F64) -> tuple[F64, F64]:
         """Per marker: the angular velocity of the axis per unit of each axis
         parameter (M, 2, 3), and the bend frame (M, 2, 3)."""
-        P = x.reshape(self.M, _N_PAR)
-        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
-        norm = np.sqrt(_dot(raw, raw))[:, None]
-        u = raw / norm
+        _, u, _, _, _, norm, e1, e2 = self._marker_state(x)
         omega = []
         for t in (self.t1, self.t2):
             du = (t - _dot(t, u)[:, None] * u) / norm
             omega.append(_cross(u, du))
-        e1, e2 = _frame_about(u, self.t1)
         return np.stack(omega, axis=1), np.stack([e1, e2], axis=1)
 
     def solution(self, x: F64) -> tuple[F64, F64, F64, F64, F64]:
@@ -630,11 +649,13 @@ class _Problem:
 
 def _cross(a: F64, b: F64) -> F64:
     """Cross product over the last axis (np.cross is slow on small arrays)."""
-    a, b = np.broadcast_arrays(a, b)
-    out = np.empty(a.shape)
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0 = a1 * b2 - a2 * b1
+    out = np.empty((*c0.shape, 3))
+    out[..., 0] = c0
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
     return out
 
 
