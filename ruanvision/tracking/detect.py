@@ -267,6 +267,32 @@ def _sample(signal: np.ndarray, pts: F64) -> F64:
     return out.reshape((rows * cols, *extra))[:n].reshape(shp + extra).astype(np.float64)
 
 
+def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
+    """:func:`_sample` of a two-channel float32 image, as two contiguous planes (...).
+    (OpenCV interpolates a two-channel image as it does each pair of a
+    six-channel one: the values are the same; the profiles' arithmetic then
+    runs on contiguous arrays.)"""
+    shp = pts.shape[:-1]
+    flat = pts.reshape(-1, 2).astype(np.float32)
+    n = len(flat)
+    cols = min(max(n, 1), 16384)
+    rows = -(-n // cols)
+    grid = np.zeros((rows * cols, 2), np.float32)
+    grid[:n] = flat
+    out = cv2.remap(field, grid.reshape(rows, cols, 2), None, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE).reshape(rows * cols, 2)[:n]
+    return out[:, 0].astype(np.float64).reshape(shp), out[:, 1].astype(np.float64).reshape(shp)
+
+
+def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """np.clip without its Python-level checks (the same values)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _nan_to_zero(x: F64) -> F64:
+    return np.where(np.isnan(x), 0.0, x)
+
+
 def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
     """Sub-pixel crossing of one edge on each profile.
 
@@ -325,7 +351,7 @@ def _edge_peak(grad: F64, prof: F64, at: np.ndarray) -> tuple[F64, F64, F64]:
     with np.errstate(invalid="ignore", divide="ignore"):
         off = np.where((den > 0) & (b < 0), 0.5 * (a - d) / den, np.nan)
     pos = np.where(np.abs(off) <= 1.0, c + off, np.nan)
-    ci = np.nan_to_num(pos, nan=0.0).astype(np.int64)
+    ci = _nan_to_zero(pos).astype(np.int64)
     inside = prof[rows, np.minimum(np.maximum(ci - k, 0), S - 1)]
     outside = prof[rows, np.minimum(np.maximum(ci + k, 0), S - 1)]
     return pos, inside, outside
@@ -345,7 +371,7 @@ def _colour_blurred(luma: F64, prof: F64, r_pos: F64, f_pos: F64, use: np.ndarra
     S = prof.shape[1]
     ratios = []
     for pos in (r_pos, f_pos):
-        c = np.clip(np.round(pos[rows]).astype(np.int64), k + 1, S - k - 2)
+        c = _clip(np.round(pos[rows]).astype(np.int64), k + 1, S - k - 2)
         win = c[:, None] + np.arange(-k - 1, k + 2)[None, :]
         sharp = []
         for sig in (prof, luma):
@@ -353,7 +379,7 @@ def _colour_blurred(luma: F64, prof: F64, r_pos: F64, f_pos: F64, use: np.ndarra
             step = np.abs(seg[:, -1] - seg[:, 0])
             slope = np.abs(np.diff(seg, axis=1)).max(axis=1)
             sharp.append(slope / np.maximum(step, 1e-6))
-        ok = np.abs(luma[rows, np.clip(c + k + 1, 0, S - 1)] - luma[rows, np.clip(c - k - 1, 0, S - 1)]) > 25
+        ok = np.abs(luma[rows, _clip(c + k + 1, 0, S - 1)] - luma[rows, _clip(c - k - 1, 0, S - 1)]) > 25
         if ok.sum() >= 3:
             ratios.append(_median(sharp[1][ok]) / max(_median(sharp[0][ok]), 1e-6))
     return bool(ratios) and max(ratios) > 1.25
@@ -374,9 +400,9 @@ def _luma_edges(luma: F64, prof: F64, r_pos: F64, f_pos: F64, s: F64,
     rows = np.flatnonzero(use)
     if len(rows) == 0:
         return top, bot
-    mid = np.clip(np.round(0.5 * (r_pos[rows] + f_pos[rows])).astype(np.int64), 0, prof.shape[1] - 1)
+    mid = _clip(np.round(0.5 * (r_pos[rows] + f_pos[rows])).astype(np.int64), 0, prof.shape[1] - 1)
     k = round(_LEVEL_PX / _SAMPLE_PX)
-    before = np.clip(np.floor(r_pos[rows]).astype(np.int64) - k - 1, 0, prof.shape[1] - 1)
+    before = _clip(np.floor(r_pos[rows]).astype(np.int64) - k - 1, 0, prof.shape[1] - 1)
     inside = luma[rows, mid]
     outside = luma[rows, before]
     sign = 1.0 if _median(inside - outside) >= 0 else -1.0
@@ -384,16 +410,16 @@ def _luma_edges(luma: F64, prof: F64, r_pos: F64, f_pos: F64, s: F64,
     out_t, out_b = top.copy(), bot.copy()
     for pos, inward, target in ((r_pos, +1, out_t), (f_pos, -1, out_b)):
         at = (np.floor(pos[rows]) + (1 if inward > 0 else 0)).astype(np.int64)
-        at = np.clip(at, 0, prof.shape[1] - 1)
+        at = _clip(at, 0, prof.shape[1] - 1)
         lpos, lin, lout = _edge(lp[rows], at, inward)
         # Both sides must be plateaus from the blurred step out to twice the
         # level's distance: a second step just beyond (a disc's rim or shaded
         # face, a shadow, a highlight) moves the half-way crossing.
         S = lp.shape[1]
-        c = np.clip(np.round(np.nan_to_num(lpos, nan=0.0)).astype(np.int64), 0, S - 1)
+        c = _clip(np.round(_nan_to_zero(lpos)).astype(np.int64), 0, S - 1)
         span = np.arange(k - 1, 2 * k + 2)
-        outs = lp[rows[:, None], np.clip(c[:, None] - inward * span[None, :], 0, S - 1)]
-        ins = lp[rows[:, None], np.clip(c[:, None] + inward * span[None, :], 0, S - 1)]
+        outs = lp[rows[:, None], _clip(c[:, None] - inward * span[None, :], 0, S - 1)]
+        ins = lp[rows[:, None], _clip(c[:, None] + inward * span[None, :], 0, S - 1)]
         contrast = lin - lout
         flat = ((outs.max(axis=1) - outs.min(axis=1) < 0.12 * contrast)
                 & (ins.max(axis=1) - ins.min(axis=1) < 0.12 * contrast))
@@ -415,9 +441,9 @@ def _luma_silhouettes(luma: F64, luma_grad: F64, at: np.ndarray, fp: F64, use: n
     lgrad = luma_grad[rows]
     k = round(_LEVEL_PX / _SAMPLE_PX)
     S = lprof.shape[1]
-    c = np.clip(np.round(fp[rows]).astype(np.int64), 0, S - 1)
+    c = _clip(np.round(fp[rows]).astype(np.int64), 0, S - 1)
     r = np.arange(len(rows))
-    sign = np.sign(lprof[r, np.clip(c - k, 0, S - 1)] - lprof[r, np.clip(c + k, 0, S - 1)])
+    sign = np.sign(lprof[r, _clip(c - k, 0, S - 1)] - lprof[r, _clip(c + k, 0, S - 1)])
     lpos, lin, lout = _edge_peak(sign[:, None] * lgrad, sign[:, None] * lprof, at[rows])
     out = fp.copy()
     with np.errstate(invalid="ignore"):
@@ -426,8 +452,8 @@ def _luma_silhouettes(luma: F64, luma_grad: F64, at: np.ndarray, fp: F64, use: n
     return out
 
 
-def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64, long_dir: F64,
-                      across: F64, midline: object, length: float, thick: float,
+def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: F64, centre0: F64,
+                      long_dir: F64, across: F64, midline: object, length: float, thick: float,
                       band_level: float) -> tuple[F64, np.ndarray, np.ndarray, F64]:
     """Points (K, 2) of the body's silhouettes just beyond the band's top and
     bottom edges, their kinds (BODY_TOP, BODY_BOTTOM), groups (two per kind:
@@ -453,19 +479,18 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64, long_dir: F6
         for sign in (-1.0, 1.0):
             te = sign * 0.5 * length
             starts.append(centre0 + te * long_dir + (mid(te) + side * gaps)[:, None] * across)
-            dirs.append(np.tile(sign * long_dir, (len(gaps), 1)))
+            dirs.append(np.broadcast_to(sign * long_dir, (len(gaps), 2)))
             kinds.append(np.full(len(gaps), kind, np.int8))
             t_end.append(np.full(len(gaps), te))
     st0, dr, kind_all = np.vstack(starts), np.vstack(dirs), np.concatenate(kinds)
     spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-    h, w = field.shape[:2]
+    h, w = field[0].shape[:2]
     rel = spts - origin
     inside_crop = ((rel[..., 0] >= 0) & (rel[..., 0] <= w - 1) & (rel[..., 1] >= 0)
                    & (rel[..., 1] <= h - 1)).all(axis=1)
-    sampled = _sample(field, rel)
-    prof = sampled[..., 3]
-    grad = sampled[..., 4] * dr[:, 0:1] + sampled[..., 5] * dr[:, 1:2]
-    chroma = sampled[..., 0]
+    chroma, prof = _sample2(field[0], rel)
+    gx, gy = _sample2(field[2], rel)
+    grad = gx * dr[:, 0:1] + gy * dr[:, 1:2]
     k = round(_LEVEL_PX / _SAMPLE_PX)
     S = prof.shape[1]
     j0 = round(back / _SAMPLE_PX)  # the sample at the band's end
@@ -479,7 +504,7 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64, long_dir: F6
     dev = toward[:, None] * (prof - beyond[:, None])
     near = dev > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
-    at = np.clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
+    at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
     pos, lin, lout = _edge_peak(toward[:, None] * grad, toward[:, None] * prof, at)
     pale = np.abs(chroma[:, : max(2, j0 - 2 * k)]).max(axis=1) < 0.35 * abs(band_level)
     with np.errstate(invalid="ignore"):
@@ -556,10 +581,13 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # gradient (from a smooth Sobel: a bilinear profile's derivative has no
     # sub-pixel peak), and brightness and its gradient.
     luma = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    field = cv2.merge([signal, cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                       cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125), luma,
-                       cv2.Sobel(luma, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                       cv2.Sobel(luma, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)])
+    # Three two-channel images: the signal and brightness, the signal's
+    # gradient, the brightness's gradient (each profile reads what it needs).
+    field = (cv2.merge([signal, luma]),
+             cv2.merge([cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                        cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]),
+             cv2.merge([cv2.Sobel(luma, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                        cv2.Sobel(luma, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]))
 
     # Profiles across the band: its top and bottom edges.
     step = settings.profile_step_px
@@ -568,8 +596,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     s = np.arange(-reach, reach + 1e-9, _SAMPLE_PX)
     line = centre0 + t[:, None] * long_dir  # (P, 2) the profiles' points on the centre line
     pts = line[:, None, :] + s[None, :, None] * across[None, None, :]
-    across_f = _sample(field, pts - origin)
-    prof = across_f[..., 0]
+    prof, across_luma = _sample2(field[0], pts - origin)
     first, last = _runs(prof)
     valid = (first > 0) & (last > 0)
     if valid.sum() < 3:
@@ -593,12 +620,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     if frame is not None and "blurred" in frame:
         blurred = frame["blurred"]
     else:
-        blurred = settings.luma_edges and _colour_blurred(across_f[..., 3], prof, r_pos, f_pos, even)
+        blurred = settings.luma_edges and _colour_blurred(across_luma, prof, r_pos, f_pos, even)
         if frame is not None:
             frame["blurred"] = blurred
     # The edge points the fit gets; the band's shape and rectangle keep the
     # colour edges, which follow the band whatever its brightness does.
-    top_fit, bot_fit = (_luma_edges(across_f[..., 3], prof, r_pos, f_pos, s, top, bot, even)
+    top_fit, bot_fit = (_luma_edges(across_luma, prof, r_pos, f_pos, s, top, bot, even)
                         if blurred else (top, bot))
     # A band's edges are smooth curves (arcs of ellipses); a blob of noise is ragged.
     def raggedness(a: F64, b: F64) -> float:
@@ -645,20 +672,19 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         for sign in (-1.0, 1.0):
             te = sign * 0.5 * length
             starts.append(centre0 + te * long_dir + (midline(te) + offs)[:, None] * across)
-            dirs.append(np.tile(sign * long_dir, (n_side, 1)))
+            dirs.append(np.broadcast_to(sign * long_dir, (n_side, 2)))
             t_end.append(np.full(n_side, te))
         st0, dr = np.vstack(starts), np.vstack(dirs)
         spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-        sampled = _sample(field, spts - origin)
-        sprof = sampled[..., 0]
-        sgrad = sampled[..., 1] * dr[:, 0:1] + sampled[..., 2] * dr[:, 1:2]
+        sprof, sluma = _sample2(field[0], spts - origin)
+        sgx, sgy = _sample2(field[1], spts - origin)
+        sgrad = sgx * dr[:, 0:1] + sgy * dr[:, 1:2]
         # The outermost band sample of each profile: the last of the band's colour.
         # Colour over brightness keeps a band's shaded end (its limb turning from
         # the light, a shadow across it) as much the band's as its lit middle,
         # where the colour's own level would stop at the shadow's edge.
-        sat = sprof / np.maximum(sampled[..., 3], 8.0)
-        sat_band = _median((across_f[..., 0] / np.maximum(across_f[..., 3], 8.0))[
-            even, across_f.shape[1] // 2])
+        sat = sprof / np.maximum(sluma, 8.0)
+        sat_band = _median((prof / np.maximum(across_luma, 8.0))[even, prof.shape[1] // 2])
         above = (sat >= 0.5 * sat_band) & (sprof >= 0.1 * inside_ref)
         idx = np.arange(sprof.shape[1])[None, :]
         lastin = np.where(above, idx, -1).max(axis=1)
@@ -669,19 +695,20 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         # shadow's edge, not the band's: there the colour-over-brightness crossing
         # places it (weighed by its small step, see edge_step below).
         rows_s = np.arange(len(lastin))
-        li = np.clip(lastin, 0, S_side - 2)
-        dark = sprof[rows_s, np.clip(li - 2, 0, S_side - 1)] < 0.5 * inside_ref
+        li = _clip(lastin, 0, S_side - 2)
+        dark = sprof[rows_s, _clip(li - 2, 0, S_side - 1)] < 0.5 * inside_ref
         a, b = sat[rows_s, li], sat[rows_s, li + 1]
         with np.errstate(invalid="ignore", divide="ignore"):
-            cross = li + np.clip((a - 0.5 * sat_band) / (a - b), 0.0, 1.0)
+            cross = li + _clip((a - 0.5 * sat_band) / (a - b), 0.0, 1.0)
         fp = np.where(dark, cross, fp)
-        fin = np.where(dark, sprof[rows_s, np.clip(li - 2, 0, S_side - 1)], fin)
-        fout = np.where(dark, sprof[rows_s, np.clip(li + 4, 0, S_side - 1)], fout)
+        fin = np.where(dark, sprof[rows_s, _clip(li - 2, 0, S_side - 1)], fin)
+        fout = np.where(dark, sprof[rows_s, _clip(li + 4, 0, S_side - 1)], fout)
         with np.errstate(invalid="ignore"):
             good = okp & np.isfinite(fp) & (dark | (fin > 0.5 * inside_ref)) & (fin - fout > 0.3 * fin)
         if blurred:
-            luma_grad = sampled[..., 4] * dr[:, 0:1] + sampled[..., 5] * dr[:, 1:2]
-            fp = _luma_silhouettes(sampled[..., 3], luma_grad, np.maximum(lastin, 0), fp, good & ~dark)
+            lgx, lgy = _sample2(field[2], spts - origin)
+            luma_grad = lgx * dr[:, 0:1] + lgy * dr[:, 1:2]
+            fp = _luma_silhouettes(sluma, luma_grad, np.maximum(lastin, 0), fp, good & ~dark)
         dist = fp * _SAMPLE_PX + sl[0]
         side_pts = st0[good] + dist[good, None] * dr[good]
         side_step = (fin - fout)[good]
@@ -792,7 +819,7 @@ def _median(x: F64) -> float:
 def _polygon_centroid(poly: F64) -> tuple[F64, float]:
     """Centroid and area of a simple polygon (K, 2)."""
     x, y = poly[:, 0], poly[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    xn, yn = np.concatenate([x[1:], x[:1]]), np.concatenate([y[1:], y[:1]])
     cross = x * yn - xn * y
     a = 0.5 * cross.sum()
     if abs(a) < 1e-9:
