@@ -79,7 +79,7 @@ def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: o
             continue
         rays = cam.rays(np.vstack([pc[c][ok], pc[c][ok] + step_px * ad[c][ok]]))
         a, b = rays[: ok.sum()], rays[ok.sum():]
-        n = np.cross(a, b)
+        n = _cross(a, b)
         normals[c, ok] = n / np.linalg.norm(n, axis=1, keepdims=True)
         along[c, ok] = b - a
     out = np.full((M, 3), np.nan)
@@ -128,6 +128,7 @@ _SIGMA_SCALE_POSITION = 1.9
 _SIGMA_SCALE_AXIS = 1.6
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
+_DIAG = np.diag_indices(_N_PAR)
 
 
 @dataclass(frozen=True)
@@ -175,9 +176,9 @@ class BandFit:
 def _frame(u: F64) -> tuple[F64, F64]:
     """(..., 3) unit vectors -> two unit vectors completing a right-handed frame."""
     helper = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    e1 = np.cross(u, helper)
+    e1 = _cross(u, helper)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, np.cross(u, e1)
+    return e1, _cross(u, e1)
 
 
 class _Problem:
@@ -497,7 +498,9 @@ class _Problem:
         ellipse is flat (the band seen edge-on) the image of the axis settles
         it, and the two agree wherever both are defined.
         """
-        nrm = np.column_stack([-dm[:, 1], dm[:, 0]])
+        nrm = np.empty_like(dm)
+        nrm[:, 0] = -dm[:, 1]
+        nrm[:, 1] = dm[:, 0]
         nrm /= np.maximum(np.sqrt(_dot(nrm, nrm)), 1e-30)[:, None]
         Tc = cur["Tc"][ci]
         z = X[:, 2:3]
@@ -579,8 +582,10 @@ class _Problem:
         scale = self.scale
         z = X[:, 2]
         mx, my = X[:, 0] / z, X[:, 1] / z
-        gcam = np.column_stack([nrm[:, 0] / z, nrm[:, 1] / z,
-                                -(nrm[:, 0] * mx + nrm[:, 1] * my) / z])
+        gcam = np.empty((len(z), 3))
+        gcam[:, 0] = nrm[:, 0] / z
+        gcam[:, 1] = nrm[:, 1] / z
+        gcam[:, 2] = -(nrm[:, 0] * mx + nrm[:, 1] * my) / z
         Rv = self._pt_R
         gw = np.einsum("nji,nj->ni", Rv, gcam)  # world-frame gradient of the distance
         Xw = np.einsum("nji,nj->ni", Rv, X - self._pt_t)
@@ -596,8 +601,9 @@ class _Problem:
         a = ratio * h[pm]
         Ta = cur["Tw"][ci]
         rel = _cross(Xw - cur["Xw"][ci], gw)
-        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(Ta, bend[pm]), rel))
-        ue = _cross(u[pm][:, None, :], e[pm])  # (N, 2, 3)
+        # Per curve and per marker, then per point: the same products, fewer of them.
+        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(cur["Tw"], bend[self.cur_m])[ci], rel))
+        ue = _cross(u[:, None, :], e)[pm]  # (N, 2, 3)
         J[:, 6:8] = 0.5 * (a * a)[:, None] * np.einsum("nd,njd->nj", gw, e[pm]) + a[:, None] * \
             np.einsum("njd,nd->nj", ue, rel)
         out = X - cur["Xc"][ci]
@@ -897,7 +903,7 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
             hr, gr = prob.radius_normal(m, x)
             H[_R:_RB + 1, _R:_RB + 1] += hr
             g[_R:_RB + 1] += gr
-            H[np.diag_indices(_N_PAR)] *= 1.0 + lam[m]
+            H[_DIAG] *= 1.0 + lam[m]
             try:
                 step[m] = -np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
@@ -916,9 +922,12 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         # A small step ends a marker's fit whether or not it lowered the cost
         # (near the minimum the cost is flat to rounding).
         done |= small | flat | (lam > 1e8)
-        r = r_try if better.all() else prob.residuals(x_new)
+        if better.all():  # x_new is x_try: its residuals and costs are known
+            r, cost = r_try, cost_try
+        else:
+            r = prob.residuals(x_new)
+            cost = costs(r, x_new)
         x = x_new
-        cost = costs(r, x)
         if done.all():
             # Converged: weigh the runs of points by their scatter, once; then
             # drop the points that do not fit (or take back ones that do, now)
