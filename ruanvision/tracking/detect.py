@@ -277,8 +277,11 @@ def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
     n = len(flat)
     cols = min(max(n, 1), 16384)
     rows = -(-n // cols)
-    grid = np.zeros((rows * cols, 2), np.float32)
-    grid[:n] = flat
+    if rows * cols == n:
+        grid = flat
+    else:
+        grid = np.zeros((rows * cols, 2), np.float32)
+        grid[:n] = flat
     out = cv2.remap(field, grid.reshape(rows, cols, 2), None, cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE).reshape(rows * cols, 2)[:n]
     return out[:, 0].astype(np.float64).reshape(shp), out[:, 1].astype(np.float64).reshape(shp)
@@ -291,6 +294,9 @@ def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 def _nan_to_zero(x: F64) -> F64:
     return np.where(np.isnan(x), 0.0, x)
+
+
+_EDGE_WINDOW = np.arange(-round(_LEVEL_PX / _SAMPLE_PX) - 1, round(_LEVEL_PX / _SAMPLE_PX) + 1)[None, :]
 
 
 def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
@@ -306,23 +312,27 @@ def _edge(prof: F64, at: np.ndarray, inward: int) -> tuple[F64, F64, F64]:
     """
     P, S = prof.shape
     k = round(_LEVEL_PX / _SAMPLE_PX)
-    rows = np.arange(P)
-    inside = prof[rows, np.minimum(np.maximum(at + inward * k, 0), S - 1)]
-    outside = prof[rows, np.minimum(np.maximum(at - inward * (k + 1), 0), S - 1)]
+    # Samples by flat index (one index array reads faster than two).
+    flat = prof.reshape(-1)
+    base = np.arange(P) * S
+    inside = flat[base + np.minimum(np.maximum(at + inward * k, 0), S - 1)]
+    outside = flat[base + np.minimum(np.maximum(at - inward * (k + 1), 0), S - 1)]
     thr = 0.5 * (inside + outside)
-    idx = np.minimum(np.maximum(at[:, None] + np.arange(-k - 1, k + 1)[None, :], 0), S - 2)
-    a = prof[rows[:, None], idx]
-    b = prof[rows[:, None], idx + 1]
+    idx = np.minimum(np.maximum(at[:, None] + _EDGE_WINDOW, 0), S - 2)
+    fi = base[:, None] + idx
+    a = flat[fi]
+    b = flat[fi + 1]
     t = thr[:, None]
     hit = ((a < t) & (b >= t)) if inward > 0 else ((a >= t) & (b < t))
     # The bracketing pair nearest the coarse crossing (between at-1 and at when rising).
     target = (at - 1 if inward > 0 else at)[:, None]
     dist = np.where(hit, np.abs(idx - target), S + 1)
     j = np.argmin(dist, axis=1)
-    ok = dist[rows, j] <= S
-    aj, bj = a[rows, j], b[rows, j]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        pos = np.where(ok, idx[rows, j] + (thr - aj) / (bj - aj), np.nan)
+    ok = dist.min(axis=1) <= S
+    pick = np.arange(P) * idx.shape[1] + j
+    aj, bj = a.reshape(-1)[pick], b.reshape(-1)[pick]
+    # Where a pair brackets the level, b != a (no division by zero there).
+    pos = np.where(ok, idx.reshape(-1)[pick] + (thr - aj) / np.where(ok, bj - aj, 1.0), np.nan)
     return pos, inside, outside
 
 
@@ -348,8 +358,8 @@ def _edge_peak(grad: F64, prof: F64, at: np.ndarray) -> tuple[F64, F64, F64]:
     c = win[rows, j]
     a, b, d = grad[rows, c - 1], grad[rows, c], grad[rows, c + 1]
     den = a - 2.0 * b + d
-    with np.errstate(invalid="ignore", divide="ignore"):
-        off = np.where((den > 0) & (b < 0), 0.5 * (a - d) / den, np.nan)
+    peak = (den > 0) & (b < 0)
+    off = np.where(peak, 0.5 * (a - d) / np.where(peak, den, 1.0), np.nan)
     pos = np.where(np.abs(off) <= 1.0, c + off, np.nan)
     ci = _nan_to_zero(pos).astype(np.int64)
     inside = prof[rows, np.minimum(np.maximum(ci - k, 0), S - 1)]
@@ -377,7 +387,7 @@ def _colour_blurred(luma: F64, prof: F64, r_pos: F64, f_pos: F64, use: np.ndarra
         for sig in (prof, luma):
             seg = sig[rows[:, None], win]
             step = np.abs(seg[:, -1] - seg[:, 0])
-            slope = np.abs(np.diff(seg, axis=1)).max(axis=1)
+            slope = np.abs(seg[:, 1:] - seg[:, :-1]).max(axis=1)  # np.diff's arithmetic
             sharp.append(slope / np.maximum(step, 1e-6))
         ok = np.abs(luma[rows, _clip(c + k + 1, 0, S - 1)] - luma[rows, _clip(c - k - 1, 0, S - 1)]) > 25
         if ok.sum() >= 3:
@@ -406,26 +416,27 @@ def _luma_edges(luma: F64, prof: F64, r_pos: F64, f_pos: F64, s: F64,
     inside = luma[rows, mid]
     outside = luma[rows, before]
     sign = 1.0 if _median(inside - outside) >= 0 else -1.0
-    lp = sign * luma
+    lp = sign * luma[rows]  # the profiles in use only
+    rr = np.arange(len(rows))[:, None]
     out_t, out_b = top.copy(), bot.copy()
     for pos, inward, target in ((r_pos, +1, out_t), (f_pos, -1, out_b)):
         at = (np.floor(pos[rows]) + (1 if inward > 0 else 0)).astype(np.int64)
         at = _clip(at, 0, prof.shape[1] - 1)
-        lpos, lin, lout = _edge(lp[rows], at, inward)
+        lpos, lin, lout = _edge(lp, at, inward)
         # Both sides must be plateaus from the blurred step out to twice the
         # level's distance: a second step just beyond (a disc's rim or shaded
         # face, a shadow, a highlight) moves the half-way crossing.
         S = lp.shape[1]
         c = _clip(np.round(_nan_to_zero(lpos)).astype(np.int64), 0, S - 1)
         span = np.arange(k - 1, 2 * k + 2)
-        outs = lp[rows[:, None], _clip(c[:, None] - inward * span[None, :], 0, S - 1)]
-        ins = lp[rows[:, None], _clip(c[:, None] + inward * span[None, :], 0, S - 1)]
+        outs = lp[rr, _clip(c[:, None] - inward * span[None, :], 0, S - 1)]
+        ins = lp[rr, _clip(c[:, None] + inward * span[None, :], 0, S - 1)]
         contrast = lin - lout
         flat = ((outs.max(axis=1) - outs.min(axis=1) < 0.12 * contrast)
                 & (ins.max(axis=1) - ins.min(axis=1) < 0.12 * contrast))
-        with np.errstate(invalid="ignore"):
-            ok = (np.isfinite(lpos) & (contrast > 25.0) & (np.abs(lpos - pos[rows]) * _SAMPLE_PX < 1.0)
-                  & flat)
+        # (Comparisons with NaN are quiet: no np.errstate needed.)
+        ok = (np.isfinite(lpos) & (contrast > 25.0) & (np.abs(lpos - pos[rows]) * _SAMPLE_PX < 1.0)
+              & flat)
         target[rows[ok]] = lpos[ok] * _SAMPLE_PX + s[0]
     return out_t, out_b
 
@@ -446,8 +457,7 @@ def _luma_silhouettes(luma: F64, luma_grad: F64, at: np.ndarray, fp: F64, use: n
     sign = np.sign(lprof[r, _clip(c - k, 0, S - 1)] - lprof[r, _clip(c + k, 0, S - 1)])
     lpos, lin, lout = _edge_peak(sign[:, None] * lgrad, sign[:, None] * lprof, at[rows])
     out = fp.copy()
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(lpos) & (lin - lout > 20.0) & (np.abs(lpos - fp[rows]) * _SAMPLE_PX < 1.0)
+    ok = np.isfinite(lpos) & (lin - lout > 20.0) & (np.abs(lpos - fp[rows]) * _SAMPLE_PX < 1.0)
     out[rows[ok]] = lpos[ok]
     return out
 
@@ -473,16 +483,13 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
     mid = typing.cast("typing.Callable[[float], float]", midline)
     back = min(0.25 * length, 1.5 * thick + 3.0)
     sl = np.arange(-back, 3 * _LEVEL_PX + 6.0 + 1e-9, _SAMPLE_PX)
-    gaps = 0.5 * thick + np.linspace(0.35 * thick + 1.5, 0.9 * thick + 2.0, 4)
-    starts, dirs, kinds, t_end = [], [], [], []
-    for kind, side in ((BODY_TOP, -1.0), (BODY_BOTTOM, 1.0)):
+    gaps = 0.5 * thick + _linspace4(0.35 * thick + 1.5, 0.9 * thick + 2.0)
+    starts = []
+    for side in (-1.0, 1.0):  # BODY_TOP, BODY_BOTTOM
         for sign in (-1.0, 1.0):
             te = sign * 0.5 * length
             starts.append(centre0 + te * long_dir + (mid(te) + side * gaps)[:, None] * across)
-            dirs.append(np.broadcast_to(sign * long_dir, (len(gaps), 2)))
-            kinds.append(np.full(len(gaps), kind, np.int8))
-            t_end.append(np.full(len(gaps), te))
-    st0, dr, kind_all = np.vstack(starts), np.vstack(dirs), np.concatenate(kinds)
+    st0, dr, kind_all = np.vstack(starts), _BODY_SIGNS * long_dir, _BODY_KINDS
     spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
     h, w = field[0].shape[:2]
     rel = spts - origin
@@ -507,15 +514,33 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
     pos, lin, lout = _edge_peak(toward[:, None] * grad, toward[:, None] * prof, at)
     pale = np.abs(chroma[:, : max(2, j0 - 2 * k)]).max(axis=1) < 0.35 * abs(band_level)
-    with np.errstate(invalid="ignore"):
-        ok = (inside_crop & pale & np.isfinite(pos) & (lin - lout > np.maximum(10.0, 0.4 * lit_step))
-              & (np.abs(pos - j0) * _SAMPLE_PX < 0.15 * length + 3.0))
+    ok = (inside_crop & pale & np.isfinite(pos) & (lin - lout > np.maximum(10.0, 0.4 * lit_step))
+          & (np.abs(pos - j0) * _SAMPLE_PX < 0.15 * length + 3.0))
     dist = pos * _SAMPLE_PX + sl[0]
     pts = st0[ok] + dist[ok, None] * dr[ok]
-    end = np.concatenate([np.full(len(gaps), e, np.int8) for _ in range(2) for e in (0, 1)])
+    end = _BODY_ENDS
     step = (lin - lout)[ok]
     rel = step / max(_median(step), 1e-6) if ok.any() else np.zeros(0)
     return pts, kind_all[ok], (2 * kind_all + end)[ok].astype(np.int8), rel
+
+
+# The body's silhouette profiles: four per (kind, end), kinds BODY_TOP then
+# BODY_BOTTOM, each from the band's end toward -long_dir then +long_dir.
+_BODY_KINDS = np.repeat(np.array([BODY_TOP, BODY_BOTTOM], np.int8), 8)
+_BODY_ENDS = np.tile(np.repeat(np.array([0, 1], np.int8), 4), 2)
+_BODY_SIGNS = np.tile(np.repeat([-1.0, 1.0], 4), 2)[:, None]
+_ARANGE4 = np.arange(4.0)
+
+
+def _linspace4(lo: float, hi: float) -> F64:
+    """np.linspace(lo, hi, 4), computed as it computes it (its Python-level checks cost more)."""
+    step = (hi - lo) / 3
+    if step == 0:
+        return np.linspace(lo, hi, 4)
+    y = _ARANGE4 * step
+    y += lo
+    y[-1] = hi
+    return y
 
 
 def _runs(prof: F64) -> tuple[np.ndarray, np.ndarray]:
@@ -606,9 +631,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     top = r_pos * _SAMPLE_PX + s[0]  # offsets from the centre line, px
     bot = f_pos * _SAMPLE_PX + s[0]
     thick_k = bot - top
-    with np.errstate(invalid="ignore"):
-        valid &= np.isfinite(thick_k) & (r_in - r_out > 0.25 * np.abs(r_in)) & (
-            f_in - f_out > 0.25 * np.abs(f_in))
+    valid &= np.isfinite(thick_k) & (r_in - r_out > 0.25 * np.abs(r_in)) & (
+        f_in - f_out > 0.25 * np.abs(f_in))
     if valid.sum() < 3:
         raise _Rejected("no band edges across the blob")
     med = _median(thick_k[valid])
@@ -629,7 +653,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
                         if blurred else (top, bot))
     # A band's edges are smooth curves (arcs of ellipses); a blob of noise is ragged.
     def raggedness(a: F64, b: F64) -> float:
-        return max(_median(np.abs(np.diff(a[even], 2))), _median(np.abs(np.diff(b[even], 2))))
+        return max(_median(np.abs(_diff2(a[even]))), _median(np.abs(_diff2(b[even]))))
 
     # (A webcam's blocky colour edges are ragged where its brightness edges are not.)
     ragged = min(raggedness(top, bot), raggedness(top_fit, bot_fit)) if even.sum() >= 5 else math.inf
@@ -668,16 +692,17 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     if n_side:
         back = min(0.25 * length, 1.5 * med + 3.0)
         sl = np.arange(-back, 3 * _LEVEL_PX + 4.0 + 1e-9, _SAMPLE_PX)
-        starts, dirs, t_end = [], [], []
+        starts, t_end = [], []
         for sign in (-1.0, 1.0):
             te = sign * 0.5 * length
             starts.append(centre0 + te * long_dir + (midline(te) + offs)[:, None] * across)
-            dirs.append(np.broadcast_to(sign * long_dir, (n_side, 2)))
             t_end.append(np.full(n_side, te))
-        st0, dr = np.vstack(starts), np.vstack(dirs)
+        st0 = np.vstack(starts)
+        dr = np.repeat([-1.0, 1.0], n_side)[:, None] * long_dir
         spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-        sprof, sluma = _sample2(field[0], spts - origin)
-        sgx, sgy = _sample2(field[1], spts - origin)
+        srel = spts - origin
+        sprof, sluma = _sample2(field[0], srel)
+        sgx, sgy = _sample2(field[1], srel)
         sgrad = sgx * dr[:, 0:1] + sgy * dr[:, 1:2]
         # The outermost band sample of each profile: the last of the band's colour.
         # Colour over brightness keeps a band's shaded end (its limb turning from
@@ -703,10 +728,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         fp = np.where(dark, cross, fp)
         fin = np.where(dark, sprof[rows_s, _clip(li - 2, 0, S_side - 1)], fin)
         fout = np.where(dark, sprof[rows_s, _clip(li + 4, 0, S_side - 1)], fout)
-        with np.errstate(invalid="ignore"):
-            good = okp & np.isfinite(fp) & (dark | (fin > 0.5 * inside_ref)) & (fin - fout > 0.3 * fin)
+        good = okp & np.isfinite(fp) & (dark | (fin > 0.5 * inside_ref)) & (fin - fout > 0.3 * fin)
         if blurred:
-            lgx, lgy = _sample2(field[2], spts - origin)
+            lgx, lgy = _sample2(field[2], srel)
             luma_grad = lgx * dr[:, 0:1] + lgy * dr[:, 1:2]
             fp = _luma_silhouettes(sluma, luma_grad, np.maximum(lastin, 0), fp, good & ~dark)
         dist = fp * _SAMPLE_PX + sl[0]
@@ -807,6 +831,12 @@ def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:
         vec = np.array([lam - c, b / 2])
     semi = math.sqrt(k / lam) * scale
     return mean + scale * np.array([x0, y0]), vec / np.linalg.norm(vec), 2.0 * semi
+
+
+def _diff2(x: F64) -> F64:
+    """np.diff(x, 2) of a 1-D array (the same differences, without its checks)."""
+    d = x[1:] - x[:-1]
+    return d[1:] - d[:-1]
 
 
 def _median(x: F64) -> float:
