@@ -333,6 +333,8 @@ class _Problem:
         self._pair_q = self.q[self.pair_pt]
         self._pair_arc = self._cur_arc[self.pair_cur]
         self._pair_arcf = self._pair_arc.astype(np.float64)
+        self._pair_linf = 1.0 - self._pair_arcf
+        self._pair_neg_arcf = -self._pair_arcf
         self._pt_R, self._pt_t = self.R[self.pt_v], self.t[self.pt_v]
         self._mk_x: bytes | None = None
         self._mk: tuple[F64, ...] = ()
@@ -410,8 +412,8 @@ class _Problem:
         a = self.cur_k * h[m]  # arc length from the band centre to the curve's cross-section
         cm, um, bm = c[m], u[m], bend[m]
         ka = np.sqrt(_dot(bm, bm)) * a
-        s1 = a * np.sinc(ka / np.pi)  # sin(ka)/k
-        s2 = 0.5 * a * a * np.sinc(ka / (2 * np.pi)) ** 2  # (1 - cos ka)/k^2
+        s1 = a * _sinc(ka / np.pi)  # sin(ka)/k
+        s2 = 0.5 * a * a * _sinc(ka / (2 * np.pi)) ** 2  # (1 - cos ka)/k^2
         Xw = cm + s1[:, None] * um + s2[:, None] * bm
         Tw = np.cos(ka)[:, None] * um + s1[:, None] * bm
         Tw /= np.sqrt(_dot(Tw, Tw))[:, None]
@@ -447,17 +449,20 @@ class _Problem:
     def _gather(self, cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
         g = {k: cur[k][ci] for k in ("A", "B", "C", "bmax")}
         g["arcf"] = self._pair_arcf
+        g["linf"] = self._pair_linf
+        g["neg_arcf"] = self._pair_neg_arcf
         return g
 
     @staticmethod
     def _at(g: dict[str, F64], tau: F64) -> tuple[F64, F64, F64]:
+        # (arcf 1 on arcs, 0 on lines; linf and neg_arcf its complement and negative)
         """Camera-frame points, their images and the images' d/dtau."""
-        arcf = g["arcf"]
+        arcf, linf, neg = g["arcf"], g["linf"], g["neg_arcf"]
         ct, st = np.cos(tau), np.sin(tau)
         f = arcf * ct
-        gg = arcf * st + (1.0 - arcf) * tau
-        df = -arcf * st
-        dg = arcf * ct + (1.0 - arcf)
+        gg = arcf * st + linf * tau
+        df = neg * st
+        dg = f + linf
         X = g["A"] + g["B"] * f[:, None] + g["C"] * gg[:, None]
         dX = g["B"] * df[:, None] + g["C"] * dg[:, None]
         z = X[:, 2:3]
@@ -663,6 +668,17 @@ def _cross(a: F64, b: F64) -> F64:
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
+
+
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def _sinc(x: F64) -> F64:
+    """np.sinc of a float64 array, computed as numpy computes it (without its
+    per-call dtype checks)."""
+    x = np.pi * x
+    y = np.where(x, x, _EPS)
+    return np.sin(y) / y
 
 
 def _dot(a: F64, b: F64) -> F64:
