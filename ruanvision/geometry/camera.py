@@ -7,6 +7,7 @@ Missing observations are NaN in fixed-shape arrays.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import overload
@@ -62,10 +63,13 @@ class Camera:
                    ro(np.ravel(np.asarray(tvec_mm, dtype=np.float64)), (3,)))
 
     # -- pose ------------------------------------------------------------
-    @property
+    @functools.cached_property
     def R(self) -> F64:
-        """(3, 3) rotation world -> camera."""
-        return cv2.Rodrigues(self.rvec)[0]
+        """(3, 3) rotation world -> camera (read-only: computed once, the camera
+        does not change, and projecting asks for it at every call)."""
+        R = cv2.Rodrigues(self.rvec)[0]
+        R.setflags(write=False)
+        return R
 
     @property
     def center_mm(self) -> F64:
@@ -82,10 +86,12 @@ class Camera:
         """(3, 4) K [R | t] for undistorted pixels."""
         return self.K @ np.hstack([self.R, self.tvec_mm[:, None]])
 
-    @property
+    @functools.cached_property
     def extrinsic_matrix(self) -> F64:
-        """(3, 4) [R | t]: world -> normalised (undistorted) image coordinates."""
-        return np.hstack([self.R, self.tvec_mm[:, None]])
+        """(3, 4) [R | t]: world -> normalised (undistorted) image coordinates (read-only)."""
+        P = np.hstack([self.R, self.tvec_mm[:, None]])
+        P.setflags(write=False)
+        return P
 
     def to_camera(self, points_mm: object) -> F64:
         """(N, 3) world mm -> (N, 3) camera frame mm."""
