@@ -79,7 +79,7 @@ def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: o
             continue
         rays = cam.rays(np.vstack([pc[c][ok], pc[c][ok] + step_px * ad[c][ok]]))
         a, b = rays[: ok.sum()], rays[ok.sum():]
-        n = np.cross(a, b)
+        n = _cross(a, b)
         normals[c, ok] = n / np.linalg.norm(n, axis=1, keepdims=True)
         along[c, ok] = b - a
     out = np.full((M, 3), np.nan)
@@ -128,6 +128,7 @@ _SIGMA_SCALE_POSITION = 1.9
 _SIGMA_SCALE_AXIS = 1.6
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
+_DIAG = np.diag_indices(_N_PAR)
 
 
 @dataclass(frozen=True)
@@ -175,9 +176,9 @@ class BandFit:
 def _frame(u: F64) -> tuple[F64, F64]:
     """(..., 3) unit vectors -> two unit vectors completing a right-handed frame."""
     helper = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    e1 = np.cross(u, helper)
+    e1 = _cross(u, helper)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, np.cross(u, e1)
+    return e1, _cross(u, e1)
 
 
 class _Problem:
@@ -323,6 +324,20 @@ class _Problem:
         self._pair_of = np.zeros(cand.shape, dtype=np.int64)
         self._pair_of[rows, cols] = np.arange(len(rows))
         self._d4 = np.full(cand.shape, np.inf)
+        # What the evaluations gather again and again, gathered once: the
+        # curves' camera poses, the pairs' points and curve kinds, and each
+        # point's camera pose (a point's candidate curves are its own marker's
+        # and view's).
+        self._cur_R, self._cur_t = self.R[self.cur_v], self.t[self.cur_v]
+        self._cur_arc = self.cur_type == _ARC
+        self._pair_q = self.q[self.pair_pt]
+        self._pair_arc = self._cur_arc[self.pair_cur]
+        self._pair_arcf = self._pair_arc.astype(np.float64)
+        self._pair_linf = 1.0 - self._pair_arcf
+        self._pair_neg_arcf = -self._pair_arcf
+        self._pt_R, self._pt_t = self.R[self.pt_v], self.t[self.pt_v]
+        self._mk_x: bytes | None = None
+        self._mk: tuple[F64, ...] = ()
         # Points are stored marker by marker: each marker's rows are a slice.
         bounds = np.searchsorted(self.pt_m, np.arange(self.M + 1))
         self.slices = [slice(int(bounds[m]), int(bounds[m + 1])) for m in range(self.M)]
@@ -368,12 +383,23 @@ class _Problem:
     def _markers(self, x: F64) -> tuple[F64, F64, F64, F64, F64]:
         """(10M,) parameters -> centre, axis, bend vector (M, 3), half-width (M,)
         and the band's and the body's radii (M, 2)."""
-        P = x.reshape(self.M, _N_PAR)
-        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
-        u = raw / np.sqrt(_dot(raw, raw))[:, None]
-        e1, e2 = _frame_about(u, self.t1)
-        bend = P[:, 6:7] * e1 + P[:, 7:8] * e2
-        return P[:, 0:3], u, bend, P[:, 5], P[:, _R:_RB + 1]
+        return self._marker_state(x)[:5]  # type: ignore[return-value]
+
+    def _marker_state(self, x: F64) -> tuple[F64, ...]:
+        """:meth:`_markers`, then the axis's raw vector's norm (M, 1) and the bend
+        frame e1, e2 (M, 3): computed once per ``x`` (the residuals, the Jacobian
+        and the covariances all ask)."""
+        key = x.tobytes()
+        if self._mk_x != key:
+            P = x.reshape(self.M, _N_PAR)
+            raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
+            norm = np.sqrt(_dot(raw, raw))[:, None]
+            u = raw / norm
+            e1, e2 = _frame_about(u, self.t1)
+            bend = P[:, 6:7] * e1 + P[:, 7:8] * e2
+            self._mk_x = key
+            self._mk = (P[:, 0:3].copy(), u, bend, P[:, 5].copy(), P[:, _R:_RB + 1].copy(), norm, e1, e2)
+        return self._mk
 
     def _curves(self, x: F64) -> dict[str, F64]:
         """Every curve (K of them) in one parametric form, camera frame:
@@ -382,23 +408,23 @@ class _Problem:
         (0, tau) for silhouettes (tau mm along the axis); plus what the inside
         test and the Jacobian need."""
         c, u, bend, h, radius = self._markers(x)
-        m, v = self.cur_m, self.cur_v
+        m = self.cur_m
         a = self.cur_k * h[m]  # arc length from the band centre to the curve's cross-section
         cm, um, bm = c[m], u[m], bend[m]
         ka = np.sqrt(_dot(bm, bm)) * a
-        s1 = a * np.sinc(ka / np.pi)  # sin(ka)/k
-        s2 = 0.5 * a * a * np.sinc(ka / (2 * np.pi)) ** 2  # (1 - cos ka)/k^2
+        s1 = a * _sinc(ka / np.pi)  # sin(ka)/k
+        s2 = 0.5 * a * a * _sinc(ka / (2 * np.pi)) ** 2  # (1 - cos ka)/k^2
         Xw = cm + s1[:, None] * um + s2[:, None] * bm
         Tw = np.cos(ka)[:, None] * um + s1[:, None] * bm
         Tw /= np.sqrt(_dot(Tw, Tw))[:, None]
-        Rv = self.R[v]
-        Xc = np.einsum("kij,kj->ki", Rv, Xw) + self.t[v]
+        Rv = self._cur_R
+        Xc = np.einsum("kij,kj->ki", Rv, Xw) + self._cur_t
         Tc = np.einsum("kij,kj->ki", Rv, Tw)
         perp = _dot(Xc, Tc)[:, None] * Tc - Xc
         d = np.sqrt(_dot(perp, perp))
         n0 = perp / np.maximum(d, 1e-12)[:, None]
         n1 = _cross(Tc, n0)
-        arc = self.cur_type == _ARC
+        arc = self._cur_arc
         same_side = np.where(self.cur_in * _dot(Xc, Tc) <= 0, 1.0, -1.0)
         # A band standing proud of the body ends in a step: a camera on the
         # step's side sees the band's colour reach down the step to the body's
@@ -420,19 +446,23 @@ class _Problem:
                 "w1": w1, "w2": w2, "Xw": Xw, "Tw": Tw, "beta": beta, "Xc": Xc,
                 "n0": n0, "n1": n1, "own": own}
 
-    @staticmethod
-    def _gather(cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
-        return {k: cur[k][ci] for k in ("A", "B", "C", "arcf", "bmax")}
+    def _gather(self, cur: dict[str, F64], ci: np.ndarray) -> dict[str, F64]:
+        g = {k: cur[k][ci] for k in ("A", "B", "C", "bmax")}
+        g["arcf"] = self._pair_arcf
+        g["linf"] = self._pair_linf
+        g["neg_arcf"] = self._pair_neg_arcf
+        return g
 
     @staticmethod
     def _at(g: dict[str, F64], tau: F64) -> tuple[F64, F64, F64]:
+        # (arcf 1 on arcs, 0 on lines; linf and neg_arcf its complement and negative)
         """Camera-frame points, their images and the images' d/dtau."""
-        arcf = g["arcf"]
+        arcf, linf, neg = g["arcf"], g["linf"], g["neg_arcf"]
         ct, st = np.cos(tau), np.sin(tau)
         f = arcf * ct
-        gg = arcf * st + (1.0 - arcf) * tau
-        df = -arcf * st
-        dg = arcf * ct + (1.0 - arcf)
+        gg = arcf * st + linf * tau
+        df = neg * st
+        dg = f + linf
         X = g["A"] + g["B"] * f[:, None] + g["C"] * gg[:, None]
         dX = g["B"] * df[:, None] + g["C"] * dg[:, None]
         z = X[:, 2:3]
@@ -448,7 +478,7 @@ class _Problem:
         img = pts[..., :2] / pts[..., 2:3]
         diff = img[ci] - q[:, None]
         best = np.argmin(np.einsum("ngd,ngd->ng", diff, diff), axis=1)
-        return np.where(self.cur_type[ci] == _ARC, tg[ci, best], 0.0)
+        return np.where(self._pair_arc, tg[ci, best], 0.0)
 
     def _closest(self, g: dict[str, F64], q: F64, tau: F64, steps: int
                  ) -> tuple[F64, F64, F64, F64]:
@@ -473,7 +503,9 @@ class _Problem:
         ellipse is flat (the band seen edge-on) the image of the axis settles
         it, and the two agree wherever both are defined.
         """
-        nrm = np.column_stack([-dm[:, 1], dm[:, 0]])
+        nrm = np.empty_like(dm)
+        nrm[:, 0] = -dm[:, 1]
+        nrm[:, 1] = dm[:, 0]
         nrm /= np.maximum(np.sqrt(_dot(nrm, nrm)), 1e-30)[:, None]
         Tc = cur["Tc"][ci]
         z = X[:, 2:3]
@@ -495,7 +527,7 @@ class _Problem:
     def _geometry(self, x: F64, key: bytes) -> None:
         cur = self._curves(x)
         ci = self.pair_cur
-        q = self.q[self.pair_pt]
+        q = self._pair_q
         g = self._gather(cur, ci)
         if not self._tau_ready:
             tau, X, m, dm = self._closest(g, q, self._grid_start(cur, ci, q), _NEWTON)
@@ -555,13 +587,14 @@ class _Problem:
         scale = self.scale
         z = X[:, 2]
         mx, my = X[:, 0] / z, X[:, 1] / z
-        gcam = np.column_stack([nrm[:, 0] / z, nrm[:, 1] / z,
-                                -(nrm[:, 0] * mx + nrm[:, 1] * my) / z])
-        v = self.cur_v[ci]
-        Rv = self.R[v]
+        gcam = np.empty((len(z), 3))
+        gcam[:, 0] = nrm[:, 0] / z
+        gcam[:, 1] = nrm[:, 1] / z
+        gcam[:, 2] = -(nrm[:, 0] * mx + nrm[:, 1] * my) / z
+        Rv = self._pt_R
         gw = np.einsum("nji,nj->ni", Rv, gcam)  # world-frame gradient of the distance
-        Xw = np.einsum("nji,nj->ni", Rv, X - self.t[v])
-        pm = self.cur_m[ci]
+        Xw = np.einsum("nji,nj->ni", Rv, X - self._pt_t)
+        pm = self.pt_m
         c, u, bend, h, _ = self._markers(x)
         omega, e = self._rates(x)
         J = np.empty((len(ci), _N_PAR))
@@ -573,8 +606,9 @@ class _Problem:
         a = ratio * h[pm]
         Ta = cur["Tw"][ci]
         rel = _cross(Xw - cur["Xw"][ci], gw)
-        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(Ta, bend[pm]), rel))
-        ue = _cross(u[pm][:, None, :], e[pm])  # (N, 2, 3)
+        # Per curve and per marker, then per point: the same products, fewer of them.
+        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(cur["Tw"], bend[self.cur_m])[ci], rel))
+        ue = _cross(u[:, None, :], e)[pm]  # (N, 2, 3)
         J[:, 6:8] = 0.5 * (a * a)[:, None] * np.einsum("nd,njd->nj", gw, e[pm]) + a[:, None] * \
             np.einsum("njd,nd->nj", ue, rel)
         out = X - cur["Xc"][ci]
@@ -613,15 +647,11 @@ class _Problem:
     def _rates(self, x: F64) -> tuple[F64, F64]:
         """Per marker: the angular velocity of the axis per unit of each axis
         parameter (M, 2, 3), and the bend frame (M, 2, 3)."""
-        P = x.reshape(self.M, _N_PAR)
-        raw = self.u_ref + P[:, 3:4] * self.t1 + P[:, 4:5] * self.t2
-        norm = np.sqrt(_dot(raw, raw))[:, None]
-        u = raw / norm
+        _, u, _, _, _, norm, e1, e2 = self._marker_state(x)
         omega = []
         for t in (self.t1, self.t2):
             du = (t - _dot(t, u)[:, None] * u) / norm
             omega.append(_cross(u, du))
-        e1, e2 = _frame_about(u, self.t1)
         return np.stack(omega, axis=1), np.stack([e1, e2], axis=1)
 
     def solution(self, x: F64) -> tuple[F64, F64, F64, F64, F64]:
@@ -630,12 +660,25 @@ class _Problem:
 
 def _cross(a: F64, b: F64) -> F64:
     """Cross product over the last axis (np.cross is slow on small arrays)."""
-    a, b = np.broadcast_arrays(a, b)
-    out = np.empty(a.shape)
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0 = a1 * b2 - a2 * b1
+    out = np.empty((*c0.shape, 3))
+    out[..., 0] = c0
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
     return out
+
+
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def _sinc(x: F64) -> F64:
+    """np.sinc of a float64 array, computed as numpy computes it (without its
+    per-call dtype checks)."""
+    x = np.pi * x
+    y = np.where(x, x, _EPS)
+    return np.sin(y) / y
 
 
 def _dot(a: F64, b: F64) -> F64:
@@ -876,7 +919,7 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
             hr, gr = prob.radius_normal(m, x)
             H[_R:_RB + 1, _R:_RB + 1] += hr
             g[_R:_RB + 1] += gr
-            H[np.diag_indices(_N_PAR)] *= 1.0 + lam[m]
+            H[_DIAG] *= 1.0 + lam[m]
             try:
                 step[m] = -np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
@@ -895,9 +938,12 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         # A small step ends a marker's fit whether or not it lowered the cost
         # (near the minimum the cost is flat to rounding).
         done |= small | flat | (lam > 1e8)
-        r = r_try if better.all() else prob.residuals(x_new)
+        if better.all():  # x_new is x_try: its residuals and costs are known
+            r, cost = r_try, cost_try
+        else:
+            r = prob.residuals(x_new)
+            cost = costs(r, x_new)
         x = x_new
-        cost = costs(r, x)
         if done.all():
             # Converged: weigh the runs of points by their scatter, once; then
             # drop the points that do not fit (or take back ones that do, now)
