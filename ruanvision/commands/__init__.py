@@ -82,10 +82,11 @@ class Stopped(Exception):
 
 
 @contextlib.contextmanager
-def stop_on_sigterm() -> Iterator[None]:
-    """Within the block, SIGTERM raises :class:`Stopped` (for a clean stop, as after Ctrl-C)."""
+def stop_on_sigterm(raising: type[BaseException] = Stopped) -> Iterator[None]:
+    """Within the block, SIGTERM raises ``raising`` (:class:`Stopped`, or a campaign's
+    :class:`~ruanvision.campaign.runner.Terminated`): a clean stop, as after Ctrl-C."""
     def on_term(signum: int, frame: FrameType | None) -> None:
-        raise Stopped()
+        raise raising()
 
     previous = signal.signal(signal.SIGTERM, on_term)
     try:

@@ -7,11 +7,9 @@ import contextlib
 import json
 import os
 import shlex
-import signal
 import sys
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 from .. import devices
@@ -34,7 +32,14 @@ from ..campaign.records import StepRecord
 from ..campaign.runner import RunResult, Terminated
 from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
-from . import USER_OS_ERRORS, add_rig_argument, device_spec, parse_assignments, require_recording
+from . import (
+    USER_OS_ERRORS,
+    add_rig_argument,
+    device_spec,
+    parse_assignments,
+    require_recording,
+    stop_on_sigterm,
+)
 
 EXIT_TERMINATED = 143
 
@@ -467,16 +472,12 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
     # Without the bar, a line per step: on stdout, unless stdout carries --json's summary.
     displays: list[Subscriber] = [bar] if on_terminal else [
         StepLog(camp.rig, camp.plan, sys.stderr if args.json else sys.stdout)]
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        raise Terminated()
-
-    signal.signal(signal.SIGTERM, on_term)
     try:
-        return session.run(camp, hardware, subscribers=displays, resumed=resumed,
-                           check_rest=not args.no_rest_check,
-                           warn=lambda text: bar.bar.write(f"ruanvision: warning: {text}", file=sys.stderr))
+        with stop_on_sigterm(Terminated):
+            return session.run(camp, hardware, subscribers=displays, resumed=resumed,
+                               check_rest=not args.no_rest_check,
+                               warn=lambda text: bar.bar.write(f"ruanvision: warning: {text}",
+                                                               file=sys.stderr))
     except (DriverError, CameraError) as exc:
         # The hardware failed mid-run (a cable pulled, a camera gone): not a user mistake.
         bar.close()
@@ -501,7 +502,6 @@ def _run(args: argparse.Namespace, camp: session.Campaign, hardware: session.Har
               f"ruanvision campaign --resume {camp.folder}", file=sys.stderr)
         return EXIT_TERMINATED if isinstance(exc, Terminated) else 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
         bar.close()
 
 

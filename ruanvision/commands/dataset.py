@@ -12,6 +12,7 @@ from .. import dataset as ds
 from ..campaign import folder
 from ..campaign.journal import JOURNAL_NAME
 from ..errors import CampaignError, DatasetError
+from . import stop_on_sigterm
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -166,9 +167,6 @@ def run_reach(args: argparse.Namespace) -> int:
 
 def run_reach_go(args: argparse.Namespace) -> int:
     """``reach --go``: the closed loop on the rig (see :mod:`ruanvision.reach`)."""
-    import signal
-    from types import FrameType
-
     from .. import devices
     from ..campaign.runner import Terminated
     from ..model import LearnedModel
@@ -194,13 +192,6 @@ def run_reach_go(args: argparse.Namespace) -> int:
                parse_assignments(args.camera_device, "--camera-device").items()}
     hardware = devices.open_campaign_hardware(rig, port=args.port or rig.driver.port,
                                               capture_devices=capture, speed=args.speed)
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        raise Terminated()
-
-    signal.signal(signal.SIGTERM, on_term)
-
     def progress(it: object) -> None:
         if not args.json:
             from ..reach import Iteration
@@ -211,15 +202,15 @@ def run_reach_go(args: argparse.Namespace) -> int:
             print(f"  iteration {it.index}: {it.point:24s} measured {where} mm, miss {it.miss_mm:.2f} mm")
 
     try:
-        result = go(model, hardware, folder, (args.x, args.y, args.z), tilt_deg=args.tilt,
-                    direction_deg=args.direction, mm_per_deg=args.mm_per_deg,
-                    tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations, progress=progress)
+        with stop_on_sigterm(Terminated):
+            result = go(model, hardware, folder, (args.x, args.y, args.z), tilt_deg=args.tilt,
+                        direction_deg=args.direction, mm_per_deg=args.mm_per_deg,
+                        tolerance_mm=args.tolerance_mm, max_iterations=args.max_iterations,
+                        progress=progress)
     except (KeyboardInterrupt, Terminated) as exc:
         print(f"ruanvision: reach stopped ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}); "
               f"springs are off; the iterations so far are in {folder}", file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     if args.json:
         print(json.dumps(result.to_dict()))
     elif result.reached:
