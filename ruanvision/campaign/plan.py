@@ -15,11 +15,13 @@ import itertools
 import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from ..configs import Configuration, all_configurations, spring_names
 from ..errors import CampaignError
 from ..settings import CampaignSettings
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -370,21 +372,8 @@ def build_plan(n_segments: int, settings: CampaignSettings,
     for c in configs:
         if c.n_segments != n_segments:
             raise CampaignError(f"configuration {c.code!r} is not for a {n_segments}-segment robot")
-    repeats = settings.repeats if repeats is None else repeats
-    order = settings.order if order is None else order
-    seed = settings.seed if seed is None else seed
     to_rest = settings.return_to_rest if return_to_rest is None else return_to_rest
-    if repeats < 1:
-        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
-    if order not in ("listed", "shuffled"):
-        raise CampaignError(f"order must be 'listed' or 'shuffled', got {order!r}")
-    sequence: list[tuple[Configuration, int]] = []
-    rng = random.Random(seed)
-    for r in range(1, repeats + 1):
-        batch = list(configs)
-        if order == "shuffled":
-            rng.shuffle(batch)
-        sequence += [(c, r) for c in batch]
+    sequence = _repeated(configs, settings, repeats, order, seed)
     steps = []
     for i, (config, r) in enumerate(sequence):
         if config.is_rest:
@@ -399,6 +388,26 @@ def build_plan(n_segments: int, settings: CampaignSettings,
     if not to_rest:
         plan = _hold_cooldowns(plan, spring_cooldown_s)
     return plan
+
+
+def _repeated(items: Sequence[_T], settings: CampaignSettings, repeats: int | None,
+              order: str | None, seed: int | None) -> list[tuple[_T, int]]:
+    """``items`` ``repeats`` times, each round listed or shuffled, with its repeat number
+    (1 first); arguments left ``None`` come from ``settings``."""
+    repeats = settings.repeats if repeats is None else repeats
+    order = settings.order if order is None else order
+    if repeats < 1:
+        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
+    if order not in ("listed", "shuffled"):
+        raise CampaignError(f"order must be 'listed' or 'shuffled', got {order!r}")
+    rng = random.Random(settings.seed if seed is None else seed)
+    sequence: list[tuple[_T, int]] = []
+    for r in range(1, repeats + 1):
+        batch = list(items)
+        if order == "shuffled":
+            rng.shuffle(batch)
+        sequence += [(item, r) for item in batch]
+    return sequence
 
 
 def _hold_cooldowns(plan: Plan, cooldown_s: float) -> Plan:
@@ -501,21 +510,8 @@ def build_duty_plan(n_segments: int, settings: CampaignSettings,
 def _sequence(points: Sequence[tuple[Configuration, Mapping[str, float]]], settings: CampaignSettings,
               repeats: int | None, order: str | None, seed: int | None) -> list[Step]:
     """Standard measurements (from rest) of ``points``, repeated and ordered as the settings say."""
-    repeats = settings.repeats if repeats is None else repeats
-    order = settings.order if order is None else order
-    if repeats < 1:
-        raise CampaignError(f"repeats must be at least 1, got {repeats!r}")
-    if order not in ("listed", "shuffled"):
-        raise CampaignError(f"order must be 'listed' or 'shuffled', got {order!r}")
-    rng = random.Random(settings.seed if seed is None else seed)
-    sequence = []
-    for r in range(1, repeats + 1):
-        batch = list(points)
-        if order == "shuffled":
-            rng.shuffle(batch)
-        sequence += [(c, d, r) for c, d in batch]
     steps = []
-    for i, (config, duty, r) in enumerate(sequence):
+    for i, ((config, duty), r) in enumerate(_repeated(points, settings, repeats, order, seed)):
         actions = measurement_actions(settings, settings.heat_min_s, settings.settle_max_s,
                                       0.0 if config.is_rest else settings.cool_s)
         steps.append(Step(i, config, r, (Heat.at(settings.heat_min_s, duty), *actions[1:])))
