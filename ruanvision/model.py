@@ -491,13 +491,15 @@ def _axis(tilt: float, direction: float) -> F64:
 
 def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: float | None = None,
             direction_deg: float | None = None, mm_per_deg: float = 1.0, samples: int = 48,
-            refine: int = 6, seed: int = 0, start: Inverse | None = None) -> Inverse:
+            refine: int = 12, seed: int = 0, start: Inverse | None = None) -> Inverse:
     """The configuration and duties whose predicted end effector is nearest ``target_mm`` (and
     its orientation, weighted ``mm_per_deg`` mm per degree, when a tilt is given).
 
     Every safe configuration is sampled at random duties (PWM springs, between the lowest
-    duty each was measured at and full power; the others at full power), the best few
-    refined by bounded least squares within the same bounds. With ``start`` (the answer for a
+    duty each was measured at and full power; the others at full power), and the best
+    sample of each of the ``refine`` best configurations refined by bounded least squares
+    within the same bounds (the nearest samples are often all one configuration's, while
+    another's, sampled a little farther, refines onto the target). With ``start`` (the answer for a
     nearby target), its configuration is refined from its duties first, and kept unless the
     search finds a prediction nearer by more than a millimetre: a closed loop then moves
     the duties smoothly instead of jumping between configurations.
@@ -538,7 +540,15 @@ def inverse(model: LearnedModel, target_mm: Sequence[float] | F64, *, tilt_deg: 
         return np.hypot(dist, mm_per_deg * angle), angle
 
     cost, _ = costs(D)
-    best_i = [int(i) for i in np.argsort(cost)[: max(1, refine)]]
+    best_i = []
+    chosen: set[int] = set()
+    for i in np.argsort(cost):
+        mask = candidates[int(i)][0].mask
+        if mask not in chosen:
+            chosen.add(mask)
+            best_i.append(int(i))
+            if len(best_i) == max(1, refine):
+                break
     if start is not None:
         candidates.append((start.config, start.duty_vector(springs)))
         best_i.insert(0, len(candidates) - 1)

@@ -13,7 +13,7 @@ from ruanvision.campaign import session
 from ruanvision.campaign.journal import read_journal
 from ruanvision.campaign.plan import build_duty_plan
 from ruanvision.cli import main
-from ruanvision.configs import Configuration
+from ruanvision.configs import Configuration, spring_names
 from tests.campaign_fakes import pure_pcc_rig
 from tests.test_campaign_runner import make_hardware
 
@@ -76,6 +76,48 @@ def test_the_inverse_finds_duties_that_the_model_says_reach_a_measured_point(dut
     assert ans.config.code in ("0/AB", "0/A", "0/B", "A/AB", "B/AB", "C/AB") or ans.distance_mm < 0.3
     far = model.inverse(m, target + np.array([200.0, 0.0, 0.0]))
     assert far.distance_mm > 100
+
+
+class _TwoConfigModel:
+    """A stand-in model: every configuration predicts the end effector 50 mm off the
+    target, but for two. 1A/0's every duty comes within 0.8-0.9 mm and no nearer;
+    0/B's moves 1000 mm per unit of duty and passes through the target at 0.55, so
+    nearly all of its random samples are far."""
+
+    def __init__(self, rig, target):
+        self.rig, self.target = rig, np.asarray(target, float)
+        self.pwm = spring_names(rig.robot.n_segments)
+
+    @property
+    def springs(self):
+        return self.pwm
+
+    def lowest_duty(self, spring):
+        return 0.5
+
+    def forward(self, duty):
+        D = np.atleast_2d(duty)
+        i1a, i2b = self.springs.index("1A"), self.springs.index("2B")
+        only = lambda j: (D[:, j] > 0) & ((D > 0).sum(axis=1) == 1)  # noqa: E731
+        off = np.full(len(D), 50.0)
+        off = np.where(only(i1a), 0.8 + 0.4 * (D[:, i1a] - 0.75) ** 2, off)
+        off = np.where(only(i2b), 1000.0 * (D[:, i2b] - 0.55), off)
+        M = len(self.rig.markers)
+        pos = np.repeat(self.target[None, None, :], M, axis=1).repeat(len(D), axis=0)
+        pos[:, :, 0] += off[:, None]
+        axes = np.zeros_like(pos)
+        axes[..., 2] = 1.0
+        return model.Forward(pos, axes, np.zeros((len(D), self.rig.robot.n_segments, 3)))
+
+
+def test_the_inverse_refines_more_configurations_than_the_one_nearest_at_random(sim_rig):
+    """The nearest random samples are all one configuration's; another one, sampled far
+    from the target, refines onto it, and the search must find that one."""
+    target = np.array([10.0, -5.0, 140.0])
+    ans = model.inverse(_TwoConfigModel(sim_rig, target), target)
+    assert ans.config.code == "0/B"
+    assert ans.duty["2B"] == pytest.approx(0.55, abs=1e-3)
+    assert ans.distance_mm < 0.01
 
 
 def test_reach_go_closes_the_loop_and_records_every_iteration(duty_run, tmp_path):
