@@ -1,6 +1,6 @@
 """The learned model from a duty campaign of at most 30 minutes of robot time.
 
-    python benchmarks/duty_model.py [--out DIR] [--levels 50,75,100] [--reuse DIR] [--folds 10]
+    python benchmarks/duty_model.py [--out DIR] [--levels 40,70,100] [--reuse DIR] [--folds 10]
 
 Runs `ruanvision campaign --plan duty` on the simulated rig (each spring alone and
 the pairs a segment allows at the duty levels, every point from rest) into DIR
@@ -36,7 +36,7 @@ def run(cmd: list[str]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("recordings/bench-duty"))
-    ap.add_argument("--levels", default="50,75,100")
+    ap.add_argument("--levels", default="40,70,100")
     ap.add_argument("--reuse", type=Path, help="fit the campaign already in this folder")
     ap.add_argument("--folds", type=int, default=10)
     ap.add_argument("--speed", type=float)
