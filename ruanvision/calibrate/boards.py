@@ -285,7 +285,7 @@ class Board:
                       else f"{len(marker_ids)} ArUco markers but no ChArUco corner (wrong board "
                            "spec, dictionary, or the legacy layout?)")
             return Detection(source, (w, h), out, reason)
-        ids = ids.ravel()
+        ids = np.asarray(ids, dtype=np.int64).ravel()
         out[ids] = cc.reshape(-1, 2)
         out = self._refine(gray, out)
         if len(ids) < MIN_CHARUCO_CORNERS:

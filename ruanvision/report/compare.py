@@ -247,8 +247,10 @@ def compare(measured: Poses, predicted: Poses, end_effector: str) -> Comparison:
 
     err_rows = []
     pooled_codes = [c for c in configs for _ in measured.markers]  # row-major, as ravel() is
-    for name, sel in [*((nm, (slice(None), i)) for i, nm in enumerate(measured.markers)),
-                      (ALL, (slice(None), slice(None)))]:
+    selections: list[tuple[str, tuple[slice, int | slice]]] = [
+        *((nm, (slice(None), i)) for i, nm in enumerate(measured.markers)),
+        (ALL, (slice(None), slice(None)))]
+    for name, sel in selections:
         codes = configs if name != ALL else pooled_codes
         for q, values in zip(QUANTITIES, (dist, tilt_err, axis_err), strict=True):
             err_rows.append({"marker": name, "quantity": q, **error_stats(values[sel].ravel(), codes)})
