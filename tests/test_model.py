@@ -80,9 +80,9 @@ def test_the_inverse_finds_duties_that_the_model_says_reach_a_measured_point(dut
 
 class _TwoConfigModel:
     """A stand-in model: every configuration predicts the end effector 50 mm off the
-    target, but for two. 1A/0's every duty comes within 0.8-0.9 mm and no nearer;
-    0/B's moves 1000 mm per unit of duty and passes through the target at 0.55, so
-    nearly all of its random samples are far."""
+    target, but for two. A/0 (spring 1A alone) comes within 0.80-0.83 mm at every duty
+    and no nearer; 0/B (2B alone) moves 1000 mm per unit of duty and passes through the
+    target at 0.55, so nearly all of its random samples are far."""
 
     def __init__(self, rig, target):
         self.rig, self.target = rig, np.asarray(target, float)
