@@ -32,7 +32,8 @@ random shade and 5-12 objects per camera behind the robot (tape rolls, cables, t
 labels and cloth on the backdrop; half in the rings' own colours). The ideal preset turns
 every deviation off (PNG, pinhole, diffuse, a fixed light beside each camera, plain
 backdrop). Both presets move every camera by up to 3 degrees and 30 mm and draw random
-poses with marker tilts up to 50 degrees and segments shortened by up to 12 %; each part of
+poses with marker tilts up to 50 degrees and segments shortened by up to 12 % (the silicone
+between the rigid discs shortens, and the bands on it with it); each part of
 a scene draws from its own random stream, so the presets share poses and cameras.
 
 truth.json: ``{"source": "mitsuba", "preset", "settings", "seed", "index", "size_px", "pose":
@@ -41,8 +42,8 @@ truth.json: ``{"source": "mitsuba", "preset", "settings", "seed", "index", "size
 "direction_deg", "radius_mm", "width_mm", "visible_in", "center_px"}], "key", "spp",
 "max_depth", "rig": "rig.toml", "images": {camera: file}}``. A marker's position is the
 backbone point at the band's centre, its axis the tangent there (away from the base),
-``radius_mm`` the band's true outer radius, ``width_mm`` its true width (shortened with its
-segment). ``visible_in`` lists the cameras in which the whole band is inside the image 3 px
+``radius_mm`` the band's true outer radius, ``width_mm`` its true width (shortened with the
+silicone under it; a band never runs into a disc). ``visible_in`` lists the cameras in which the whole band is inside the image 3 px
 from its border and no part of its side facing the camera is hidden (by another segment, or
 anything else but the joint discs, which a tracker models); ``center_px`` is the projection
 of the position (null behind a camera).
@@ -530,21 +531,42 @@ class Build:
 
     body_radius_mm: float            # cast body
     band_radius_mm: tuple[float, ...]  # per marker: body radius + proud
-    band_width_mm: tuple[float, ...]   # per marker at rest length (segment shortening scales it)
+    band_width_mm: tuple[float, ...]   # per marker at rest length (the silicone's shortening scales it)
     disc_radius_mm: float            # printed PLA: nominal body radius + overhang
     disc_thickness_mm: float
 
 
 def band_spans(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> list[tuple[float, float, float]]:
     """Per marker: (centre, start, end) arc length (mm from the base) of its band on the
-    (possibly shortened) segments."""
-    out = []
+    (possibly shortened) segments.
+
+    The discs are rigid PLA: a segment's shortening compresses its silicone between them (the
+    joint discs straddle the segment ends, the tip disc lies inside the last one), and the bands
+    on it move and shrink with the silicone. A band never runs into a disc: one that would
+    (wider than nominal next to a disc) lies against the disc's face instead."""
+    t = build.disc_thickness_mm
+    has_discs = t > 0 and build.disc_radius_mm > build.body_radius_mm
+    n_seg = len(shape)
     starts = np.concatenate([[0.0], np.cumsum([s.length_mm for s in shape])])
+    discs = []  # material [start, end] of every disc on the shortened robot
+    if has_discs:
+        for k in range(n_seg):
+            e = starts[k + 1]
+            discs.append((e - t, e) if k == n_seg - 1 else (e - t / 2, e + t / 2))
+    out = []
     for i, m in enumerate(rig.markers):
         k = m.segment - 1
-        scale = shape[k].length_mm / rig.segment_lengths_mm[k]
-        c = starts[k] + m.at_mm * scale
+        lo = t / 2 if has_discs and k > 0 else 0.0  # the silicone's ends on the segment
+        hi_off = (t if k == n_seg - 1 else t / 2) if has_discs else 0.0
+        rest, now = rig.segment_lengths_mm[k], shape[k].length_mm
+        scale = (now - lo - hi_off) / (rest - lo - hi_off)
+        c = starts[k] + lo + (m.at_mm - lo) * scale
         half = 0.5 * build.band_width_mm[i] * scale
+        for d0, d1 in discs:
+            if c < d0 < c + half:
+                c = d0 - half
+            elif c - half < d1 < c:
+                c = d1 + half
         out.append((c, c - half, c + half))
     return out
 

@@ -249,7 +249,13 @@ def test_band_edges_where_the_truth_says(ideal):
     for i, m in enumerate(truth["markers"]):
         mk = source.markers[i]
         k = mk.segment - 1
-        c = starts[k] + mk.at_mm * shape[k].length_mm / source.segment_lengths_mm[k]
+        # The discs are rigid: shortening compresses the silicone between them (joint discs
+        # straddle a segment's ends, the tip disc lies inside the last segment's).
+        t = truth["deviations"]["disc_thickness_mm"]
+        lo = t / 2 if k > 0 else 0.0
+        hi = t if k == len(shape) - 1 else t / 2
+        scale = (shape[k].length_mm - lo - hi) / (source.segment_lengths_mm[k] - lo - hi)
+        c = starts[k] + lo + (mk.at_mm - lo) * scale
         half = m["width_mm"] / 2
         np.testing.assert_allclose(bb.frames(np.array([c]))[0][0], m["position_mm"], atol=1e-9)
         for cam in rig.cameras:
@@ -268,6 +274,29 @@ def test_band_edges_where_the_truth_says(ideal):
                     assert _ring_like(_sample(img, q), mk.color_rgb) is want, (m["name"], cam.name, want)
                 checked += 1
     assert checked >= 6
+
+
+def test_bands_move_with_the_silicone_and_never_run_into_a_disc():
+    """Shortening compresses the silicone between the rigid discs: the tip band, against the
+    tip disc at rest, stays against it; a band wider than nominal there lies against the
+    disc's face instead of inside it; the first band keeps its gap to the joint disc's face."""
+    rig = ms.load_rig(RIG2)
+    t = rig.disc_thickness_mm
+    shape = [ms.SegmentShape(0.0, 0.0, 0.88 * L) for L in rig.segment_lengths_mm]
+    ends = np.cumsum([s.length_mm for s in shape])
+    for extra in (0.0, 0.3):
+        build = ms.Build(15.0, (15.2, 15.2), tuple(m.width_mm + extra for m in rig.markers), 16.0, t)
+        (c1, a1, b1), (c2, a2, b2) = ms.band_spans(rig, shape, build)
+        assert b2 <= ends[1] - t + 1e-9  # the tip disc spans [end - t, end]
+        assert abs(b2 - (ends[1] - t)) < 0.15 + 1e-9
+        assert b1 < ends[0] - t / 2 and a2 > ends[0] + t / 2  # the joint disc's [end -+ t/2]
+    # At rest and nominal width, the spans are the rig's.
+    rest = [ms.SegmentShape(0.0, 0.0, L) for L in rig.segment_lengths_mm]
+    build = ms.Build(15.0, (15.2, 15.2), tuple(m.width_mm for m in rig.markers), 16.0, t)
+    got = ms.band_spans(rig, rest, build)
+    for m, (c, a, b), start in zip(rig.markers, got, [0.0, rig.segment_lengths_mm[0]], strict=True):
+        assert c == pytest.approx(start + m.at_mm, abs=1e-9)
+        assert b - a == pytest.approx(m.width_mm, abs=1e-9)
 
 
 def test_jpeg_is_4_2_0(realistic):
