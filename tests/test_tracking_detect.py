@@ -89,6 +89,33 @@ def test_edges_land_on_the_bands_true_outline(sim_rig, scene, setup):
             assert det.edge_group is not None and len(det.edge_group) == len(det.edge_kind)
 
 
+def test_a_shaded_band_end_is_found_where_it_meets_a_brighter_backdrop(sim_rig, setup):
+    """A key light from the side, little ambient light and a backdrop brighter than the
+    shaded limb: the far end of each band in the front view fades toward its limb, where
+    its chroma's steepest fall lies about a pixel inside. The silhouette is found at the
+    occlusion, on both ends, and the fit keeps its centre."""
+    cams, groups = setup
+    front = next(c for c in cams if c.name == "front")
+    render = dataclasses.replace(ideal_render(sim_rig.sim.render), light_dir=(1.0, 0.6, 0.0),
+                                 ambient=0.2, diffuse=1.0, background_rgb=(120, 120, 120))
+    shape = pcc_shape(sim_rig, bend_deg=[3.0, 4.0], phi_deg=[0.0, 90.0], lengths_mm=[79.0, 79.0])
+    shaded = make_scene(sim_rig, shape, render, seed=3)
+    mats = marker_material_mm(sim_rig)
+    view = detect_view(shaded.images[front.name], front, groups, sim_rig.tracker)
+    for i, m in enumerate(sim_rig.markers):
+        det = band_near(view, front, i, shaded.positions_mm[i])
+        side = det.edge_points_px[det.edge_kind == SIDE]
+        d = signed_distance_px(side, true_outline_px(front, shaded.shape, mats[i], m.width_mm, 15.0))
+        left = side[:, 0] < np.median(side[:, 0])
+        for end in (left, ~left):
+            assert end.sum() >= 4, m.name
+            assert abs(d[end].mean()) < 0.3, (m.name, d[end].mean())
+    result = Tracker(sim_rig).track(shaded.images)
+    for i, mk in enumerate(result.markers):
+        assert mk.found, (mk.name, mk.reason)
+        assert np.linalg.norm(mk.position_mm - shaded.positions_mm[i]) < 0.1, mk.name
+
+
 def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
     """Webcam JPEG, sway blur, tape rings and clutter of the rings' colours on the backdrop:
     every band is still a candidate, centred on its ring's image."""

@@ -225,8 +225,25 @@ def test_a_disc_hiding_the_edge_is_modelled():
     assert np.linalg.norm(without.centre_mm - centre) > 0.03
 
 
-def test_scipy_reference_reaches_the_same_fit(sim_rig):
-    """The block Levenberg-Marquardt against scipy.optimize.least_squares on real edges."""
+def test_scipy_reference_reaches_the_same_fit(sim_rig, monkeypatch):
+    """The block Levenberg-Marquardt against scipy.optimize.least_squares on real edges:
+    started where the Levenberg-Marquardt ended, with its points and weights, scipy does not
+    move the fit; run whole, both land together. (Each solver weighs the runs at its own
+    intermediate fit, so their objectives differ a little: along a shallow valley, such as
+    a band seen as a crescent in one view, their fits part by a few hundredths of a mm.)"""
+    from scipy.optimize import least_squares
+
+    import ruanvision.tracking.fuse as fuse
+
+    ends = []
+    lm = fuse._levenberg_marquardt
+
+    def keep(prob, x0, *args, **kwargs):
+        out = lm(prob, x0, *args, **kwargs)
+        ends.append((prob, out[0].copy()))
+        return out
+
+    monkeypatch.setattr(fuse, "_levenberg_marquardt", keep)
     from ruanvision.sim.scenes import make_scene, pcc_shape
     from ruanvision.tracking.detect import colour_groups, detect_view
     from ruanvision.tracking.model import marker_models
@@ -245,8 +262,15 @@ def test_scipy_reference_reaches_the_same_fit(sim_rig):
     ours = refine_bands(cams, models, edges, start, axes, solver="lm")
     ref = refine_bands(cams, models, edges, start, axes, solver="scipy")
     for a, b in zip(ours, ref, strict=True):
-        assert np.linalg.norm(a.centre_mm - b.centre_mm) < 5e-3
-        assert np.degrees(np.arccos(min(1.0, a.axis @ b.axis))) < 0.01
+        assert np.linalg.norm(a.centre_mm - b.centre_mm) < 0.1
+        assert np.degrees(np.arccos(min(1.0, a.axis @ b.axis))) < 0.25
         assert a.rms_px == pytest.approx(b.rms_px, abs=5e-3)
+    (prob, x), = ends
+    sol = least_squares(prob.active_residuals, x, jac=prob.active_jacobian, method="trf",
+                        loss=fuse._ScipyHuber(prob), xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    c0, u0 = prob.solution(x)[:2]
+    c1, u1 = prob.solution(sol.x)[:2]
+    assert np.linalg.norm(c1 - c0, axis=1).max() < 5e-3
+    assert np.degrees(np.arccos(np.minimum(1.0, np.sum(u0 * u1, axis=1)))).max() < 0.01
     with pytest.raises(ValueError, match="unknown solver"):
         refine_bands(cams, models, edges, start, axes, solver="nope")

@@ -462,23 +462,64 @@ def _luma_silhouettes(luma: F64, luma_grad: F64, at: np.ndarray, fp: F64, use: n
     return out
 
 
+def _norm3(x: F64) -> F64:
+    """Euclidean norm over the last axis (three colour channels)."""
+    return np.sqrt(np.einsum("...c,...c->...", x, x))
+
+
+def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr: F64,
+                  at: np.ndarray, reach: int) -> F64:
+    """Sub-pixel position of the innermost sharp change of colour on each profile,
+    from ``_LEVEL_PX`` inside sample ``at`` to ``reach`` samples beyond it.
+
+    For silhouettes. An occlusion is the sharpest change of colour across a
+    profile, of any channel, whatever the shading does: where a band's or the
+    body's end is shaded, its colour fades toward the limb (from the light's
+    terminator on), and the chroma's or brightness's steepest fall lies inside
+    the limb, up to a few pixels, while the step onto the backdrop, brighter or
+    darker, stays sharp. The magnitude of the colour gradient along the
+    profile (BGR, from smooth Sobel images: ``colour`` is the crop and its x and
+    y derivatives; rel (P, S, 2) the profiles' samples in it, dr (P, 2) their
+    directions) has its innermost local peak of at least half the window's
+    largest there; a parabola through its neighbours places it. A peak under 6
+    levels per pixel is noise. Returns positions (samples; NaN where none).
+    """
+    gx = _sample(colour[1], rel)  # (P, S, 3)
+    gy = _sample(colour[2], rel)
+    G = _norm3(gx * dr[:, None, 0:1] + gy * dr[:, None, 1:2])  # (P, S)
+    P, S = G.shape
+    k = round(_LEVEL_PX / _SAMPLE_PX)
+    win = _clip(at[:, None] + np.arange(-k, reach + 1)[None, :], 1, S - 2)
+    rows = np.arange(P)
+    g, g_in, g_out = G[rows[:, None], win], G[rows[:, None], win - 1], G[rows[:, None], win + 1]
+    peak = (g >= g_in) & (g > g_out) & (g >= 0.5 * g.max(axis=1, keepdims=True)) & (g > 6.0)
+    c = win[rows, np.argmax(peak, axis=1)]
+    a, b, e = G[rows, c - 1], G[rows, c], G[rows, c + 1]
+    den = a - 2.0 * b + e
+    off = np.where(den < 0, 0.5 * (a - e) / np.where(den < 0, den, -1.0), np.nan)
+    return np.where(peak.any(axis=1) & (np.abs(off) <= 1.0), c + off, np.nan)
+
+
 def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: F64, centre0: F64,
                       long_dir: F64, across: F64, midline: object, length: float, thick: float,
-                      band_level: float) -> tuple[F64, np.ndarray, np.ndarray, F64]:
+                      band_level: float, colour: tuple[np.ndarray, np.ndarray, np.ndarray]
+                      ) -> tuple[F64, np.ndarray, np.ndarray, F64]:
     """Points (K, 2) of the body's silhouettes just beyond the band's top and
     bottom edges, their kinds (BODY_TOP, BODY_BOTTOM), groups (two per kind:
     the band's two ends) and steps relative to their median.
 
-    The pale body against the backdrop is the strongest brightness edge near
-    a band, and brightness is what a webcam's JPEG keeps sharp: where a
-    band's own silhouettes are short and their colour edges blurred, the
-    body's beside it pin the band's place across the image. Profiles along
-    the band, a little beyond each edge, through both ends; a point is kept
-    where the profile starts on the pale body (no band colour), steps to the
-    backdrop at its outermost body-like sample (a shadow on the body lies
-    further in), by at least 10 levels and 40 % of the lit body's difference
-    from the backdrop (a shaded body's silhouette, barely above a dark
-    backdrop's noise, is left out), near the band's ends.
+    The pale body against the backdrop is the strongest edge near a band, in
+    brightness, which a webcam's JPEG keeps sharp: where a band's own
+    silhouettes are short and their colour edges blurred, the body's beside
+    it pin the band's place across the image. Profiles along the band, a
+    little beyond each edge, through both ends; a point is kept where the
+    profile starts on the pale body (no band colour) and its colour steps to
+    the backdrop's at its outermost sample that is not the backdrop's (lit
+    or shaded, brighter or darker: the shading's terminator on the body lies
+    further in; see :func:`_colour_steps`), by at least 10 levels and 40 % of
+    the body's mean difference from the backdrop (a shaded body's
+    silhouette, barely above a dark backdrop's noise, is left out), near the
+    band's ends. ``colour``: the crop (float BGR) and its x and y gradients.
     """
     mid = typing.cast("typing.Callable[[float], float]", midline)
     back = min(0.25 * length, 1.5 * thick + 3.0)
@@ -495,31 +536,31 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
     rel = spts - origin
     inside_crop = ((rel[..., 0] >= 0) & (rel[..., 0] <= w - 1) & (rel[..., 1] >= 0)
                    & (rel[..., 1] <= h - 1)).all(axis=1)
-    chroma, prof = _sample2(field[0], rel)
-    gx, gy = _sample2(field[2], rel)
-    grad = gx * dr[:, 0:1] + gy * dr[:, 1:2]
+    chroma, _ = _sample2(field[0], rel)
+    bgr = _sample(colour[0], rel)  # (P, S, 3)
     k = round(_LEVEL_PX / _SAMPLE_PX)
-    S = prof.shape[1]
+    S = bgr.shape[1]
     j0 = round(back / _SAMPLE_PX)  # the sample at the band's end
-    body_level: F64 = np.asarray(prof[:, : max(2, j0 - 2 * k)].mean(axis=1))
-    beyond: F64 = np.asarray(prof[:, -k:].mean(axis=1))
-    toward = np.where(body_level >= beyond, 1.0, -1.0)
-    # From the backdrop inward, the first sample that is clearly not backdrop:
-    # the body's outermost, whether lit or shaded (a shadow's edge on the body
-    # lies further in), then the steepest step there.
-    lit_step = np.abs(body_level - beyond)
-    dev = toward[:, None] * (prof - beyond[:, None])
-    near = dev > np.maximum(10.0, 0.2 * lit_step)[:, None]
+    beyond = bgr[:, -k:].mean(axis=1)
+    lit_step = _norm3(bgr[:, : max(2, j0 - 2 * k)].mean(axis=1) - beyond)
+    # From the backdrop inward, the first sample whose colour is clearly not the
+    # backdrop's: the body's outermost, lit or shaded, brighter or darker than the
+    # backdrop (a shadow's edge on the body lies further in); then the sharpest
+    # change of colour there.
+    near = _norm3(bgr - beyond[:, None]) > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
-    pos, lin, lout = _edge_peak(toward[:, None] * grad, toward[:, None] * prof, at)
+    pos = _colour_steps(colour, rel, dr, at, k)
+    pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
+    rr = np.arange(len(pos))
+    contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
     pale = np.abs(chroma[:, : max(2, j0 - 2 * k)]).max(axis=1) < 0.35 * abs(band_level)
-    ok = (inside_crop & pale & np.isfinite(pos) & (lin - lout > np.maximum(10.0, 0.4 * lit_step))
+    ok = (inside_crop & pale & np.isfinite(pos) & (contrast > np.maximum(10.0, 0.4 * lit_step))
           & (np.abs(pos - j0) * _SAMPLE_PX < 0.15 * length + 3.0))
     dist = pos * _SAMPLE_PX + sl[0]
     pts = st0[ok] + dist[ok, None] * dr[ok]
     end = _BODY_ENDS
-    step = (lin - lout)[ok]
+    step = contrast[ok]
     rel = step / max(_median(step), 1e-6) if ok.any() else np.zeros(0)
     return pts, kind_all[ok], (2 * kind_all + end)[ok].astype(np.int8), rel
 
@@ -599,7 +640,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     cx1 = int(min(w_img, math.ceil(centre0[0] + ext[0]) + 1))
     cy1 = int(min(h_img, math.ceil(centre0[1] + ext[1]) + 1))
     crop = image[cy0:cy1, cx0:cx1]
-    signal = cv2.transform(crop.astype(np.float32),
+    crop_f = crop.astype(np.float32)
+    signal = cv2.transform(crop_f,
                            group.chroma_bgr.reshape(1, 3).astype(np.float32))
     origin = np.array([cx0, cy0], dtype=np.float64)
     # Everything the profiles read, sampled together: the chroma signal and its
@@ -613,6 +655,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
                         cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]),
              cv2.merge([cv2.Sobel(luma, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
                         cv2.Sobel(luma, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]))
+    # The colour and its gradient, all three channels: where the silhouettes are.
+    colour = (crop_f, cv2.Sobel(crop_f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+              cv2.Sobel(crop_f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
     # Profiles across the band: its top and bottom edges.
     step = settings.profile_step_px
@@ -729,6 +774,14 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         fin = np.where(dark, sprof[rows_s, _clip(li - 2, 0, S_side - 1)], fin)
         fout = np.where(dark, sprof[rows_s, _clip(li + 4, 0, S_side - 1)], fout)
         good = okp & np.isfinite(fp) & (dark | (fin > 0.5 * inside_ref)) & (fin - fout > 0.3 * fin)
+        # The band's end is where its colour changes most sharply, beyond the
+        # outermost band sample by up to 2 px (a shaded end's faded colour
+        # still is the band's): the chroma's steepest fall or crossing above
+        # stands where no such step is found. A shaded end with one is kept.
+        at_step = _colour_steps(colour, srel, dr, np.maximum(lastin, 0), 2 * round(_LEVEL_PX / _SAMPLE_PX))
+        stepped = np.isfinite(at_step)
+        fp = np.where(stepped, at_step, fp)
+        good |= okp & stepped & dark
         if blurred:
             lgx, lgy = _sample2(field[2], srel)
             luma_grad = lgx * dr[:, 0:1] + lgy * dr[:, 1:2]
@@ -740,7 +793,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         end_t = te_all + np.sign(te_all) * dist
     lo_sel, hi_sel = good[:n_side], good[n_side:]
     body_pts, body_kind, body_group, body_step = (
-        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref)
+        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref, colour)
         if settings.body_silhouettes
         else (np.zeros((0, 2)), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0)))
 
