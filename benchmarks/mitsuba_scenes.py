@@ -43,10 +43,10 @@ truth.json: ``{"source": "mitsuba", "preset", "settings", "seed", "index", "size
 "max_depth", "rig": "rig.toml", "images": {camera: file}}``. A marker's position is the
 backbone point at the band's centre, its axis the tangent there (away from the base),
 ``radius_mm`` the band's true outer radius, ``width_mm`` its true width (shortened with the
-silicone under it; a band never runs into a disc). ``visible_in`` lists the cameras in which the whole band is inside the image 3 px
-from its border and no part of its side facing the camera is hidden (by another segment, or
-anything else but the joint discs, which a tracker models); ``center_px`` is the projection
-of the position (null behind a camera).
+silicone under it; a band never runs into a disc). ``visible_in`` lists the cameras in which
+the whole band is inside the image 3 px from its border and no part of its side facing the
+camera is hidden (by another segment, or anything else but the joint discs, which a tracker
+models); ``center_px`` is the projection of the position (null behind a camera).
 """
 
 from __future__ import annotations

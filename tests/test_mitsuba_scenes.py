@@ -286,7 +286,7 @@ def test_bands_move_with_the_silicone_and_never_run_into_a_disc():
     ends = np.cumsum([s.length_mm for s in shape])
     for extra in (0.0, 0.3):
         build = ms.Build(15.0, (15.2, 15.2), tuple(m.width_mm + extra for m in rig.markers), 16.0, t)
-        (c1, a1, b1), (c2, a2, b2) = ms.band_spans(rig, shape, build)
+        (_, _, b1), (_, a2, b2) = ms.band_spans(rig, shape, build)
         assert b2 <= ends[1] - t + 1e-9  # the tip disc spans [end - t, end]
         assert abs(b2 - (ends[1] - t)) < 0.15 + 1e-9
         assert b1 < ends[0] - t / 2 and a2 > ends[0] + t / 2  # the joint disc's [end -+ t/2]
