@@ -403,7 +403,7 @@ ERRORS = [  # (what, old, new, key and start of the message)
      "campaign.repeats: must be at most 1000"),
     ("a heating time of 1e300 s", "[driver]", "[campaign]\nheat_min_s = 1e300\n\n[driver]",
      "campaign.heat_min_s: must be at most 600"),
-    ("a billion fit iterations", "[driver]", "[tracker]\nmax_iterations = 1000000000\n\n[driver]",
+    ("a billion fit iterations", "[tracker]\n", "[tracker]\nmax_iterations = 1000000000\n",
      "tracker.max_iterations: must be at most 1000"),
     ("a driver timeout of 1e300 s", "baudrate = 115200", "baudrate = 115200\ntimeout_s = 1e300",
      "driver.timeout_s: must be at most 60"),

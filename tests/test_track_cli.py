@@ -127,7 +127,8 @@ def test_bad_input_exits_2_with_one_line(capfd, images, what, items, fragment):
 def test_bad_rig_file_exits_2(capsys, images, tmp_path):
     _, paths, _ = images
     rig = tmp_path / "bad.toml"
-    rig.write_text((REPO_ROOT / "calibration" / "ruan-sim.toml").read_text() + "\n[tracker]\nhue = 1\n")
+    rig.write_text((REPO_ROOT / "calibration" / "ruan-sim.toml").read_text().replace(
+        "[tracker]\n", "[tracker]\nhue = 1\n"))
     code, out, err = run(capsys, "--rig", str(rig), "--image", f"front={paths['front']}",
                          "--image", f"side={paths['side']}")
     assert code == 2 and out == ""

@@ -175,13 +175,18 @@ def test_bad_input_is_an_error(scenes):
 
 
 def test_tracker_table_in_the_rig_file(sim_rig_text):
-    rig = parse_rig(sim_rig_text + "\n[tracker]\nrefine = false\nmax_reprojection_px = 2.5\n", "t.toml")
+    def tracker(lines: str) -> str:  # the shipped rig's [tracker] table, with these keys added
+        assert sim_rig_text.count("[tracker]\n") == 1
+        return sim_rig_text.replace("[tracker]\n", "[tracker]\n" + lines)
+
+    rig = parse_rig(tracker("refine = false\nmax_reprojection_px = 2.5\n"), "t.toml")
     assert rig.tracker.refine is False and rig.tracker.max_reprojection_px == 2.5
+    assert rig.tracker.ring_thickness_mm == 0.2  # the shipped rig's
     assert rig.tracker.hue_tolerance_deg == 16.0  # the rest: defaults
     with pytest.raises(RigFileError, match=r"t\.toml: tracker\.hue: unknown key"):
-        parse_rig(sim_rig_text + "\n[tracker]\nhue = 3\n", "t.toml")
+        parse_rig(tracker("hue = 3\n"), "t.toml")
     with pytest.raises(RigFileError, match=r"t\.toml: tracker\.min_saturation: must be at most 1"):
-        parse_rig(sim_rig_text + "\n[tracker]\nmin_saturation = 2.0\n", "t.toml")
+        parse_rig(tracker("min_saturation = 2.0\n"), "t.toml")
 
 
 def test_frame_result_helpers(scenes):
