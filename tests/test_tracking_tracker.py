@@ -196,3 +196,40 @@ def test_frame_result_helpers(scenes):
     assert result.marker("seg2") is result.markers[1]
     with pytest.raises(KeyError):
         result.marker("nope")
+
+
+def test_near_readings_of_one_band_keep_the_best_fit_widened_and_far_ones_are_ambiguous(scenes, monkeypatch):
+    """Where the views offer a second reading of a marker (a band cut out of clutter of its
+    colour at another length), the reading that fits best is kept, its uncertainty widened
+    by how far the other lies; two readings more than 2 mm apart leave it not found."""
+    import ruanvision.tracking.tracker as tracker_module
+
+    tracker = Tracker(scenes[3].rig)
+    fitted = []
+    real_fit = tracker._fit
+    monkeypatch.setattr(tracker, "_fit", lambda *a, **k: fitted.append(real_fit(*a, **k)) or fitted[-1])
+    tracker.track(scenes[3].images)
+    first = fitted[0][0][0]
+    assert first is not None
+    offset = np.array([0.3, -0.1, 0.0])
+    better = dataclasses.replace(first, centre_mm=first.centre_mm + offset, rms_px=0.8 * first.rms_px)
+    monkeypatch.setattr(tracker, "_picked", lambda views, i, h: {})
+    monkeypatch.setattr(tracker, "_image_arrays", lambda picks, use_centroids: (np.zeros((2, 2, 2)), np.zeros((2, 2, 2))))
+    monkeypatch.setattr(tracker_module, "triangulate_centres", lambda cams, start: (np.zeros((1, 3)), None))
+    monkeypatch.setattr(tracker_module, "axis_from_planes", lambda cams, start, dirs: np.array([[0.0, 0.0, 1.0]]))
+    alternative = better
+    monkeypatch.setattr(tracker, "_fit", lambda idx, picks, c0, u0, warm: [(alternative, [0, 1], "")])
+    fit, used, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    assert verdict == "" and used == [0, 1]
+    np.testing.assert_allclose(fit.centre_mm, better.centre_mm)
+    np.testing.assert_allclose(fit.position_cov_mm2 - better.position_cov_mm2, 0.5 * np.outer(offset, offset),
+                               atol=1e-12)
+    # The first reading fitting better is kept, widened the same.
+    alternative = dataclasses.replace(better, rms_px=2.0 * first.rms_px)
+    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    assert verdict == "" and np.allclose(fit.centre_mm, first.centre_mm)
+    assert np.allclose(fit.position_cov_mm2 - first.position_cov_mm2, 0.5 * np.outer(offset, offset))
+    # Far apart: ambiguous, not found.
+    alternative = dataclasses.replace(first, centre_mm=first.centre_mm + np.array([3.0, 0.0, 0.0]))
+    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    assert fit is None and verdict.startswith("ambiguous")
