@@ -214,9 +214,10 @@ def test_near_readings_of_one_band_keep_the_best_fit_widened_and_far_ones_are_am
     offset = np.array([0.3, -0.1, 0.0])
     better = dataclasses.replace(first, centre_mm=first.centre_mm + offset, rms_px=0.8 * first.rms_px)
     monkeypatch.setattr(tracker, "_picked", lambda views, i, h: {})
-    monkeypatch.setattr(tracker, "_image_arrays", lambda picks, use_centroids: (np.zeros((2, 2, 2)), np.zeros((2, 2, 2))))
+    zeros = np.zeros((2, 2, 2))
+    monkeypatch.setattr(tracker, "_image_arrays", lambda picks, use_centroids: (zeros, zeros))
     monkeypatch.setattr(tracker_module, "triangulate_centres", lambda cams, start: (np.zeros((1, 3)), None))
-    monkeypatch.setattr(tracker_module, "axis_from_planes", lambda cams, start, dirs: np.array([[0.0, 0.0, 1.0]]))
+    monkeypatch.setattr(tracker_module, "axis_from_planes", lambda cams, start, dirs: np.array([[0.0, 0, 1]]))
     alternative = better
     monkeypatch.setattr(tracker, "_fit", lambda idx, picks, c0, u0, warm: [(alternative, [0, 1], "")])
     fit, used, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))

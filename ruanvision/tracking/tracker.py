@@ -366,7 +366,8 @@ class Tracker:
         if distinct:
             b = distinct[0][0]
             assert b is not None
-            places = ", ".join(f"[{v[0]:.1f}, {v[1]:.1f}, {v[2]:.1f}] mm" for v in (best.centre_mm, b.centre_mm))
+            places = ", ".join(f"[{v[0]:.1f}, {v[1]:.1f}, {v[2]:.1f}] mm"
+                               for v in (best.centre_mm, b.centre_mm))
             return (None, good[0][1], f"ambiguous: bands of its colour fit in the views at two places "
                                       f"({places}); clear the backdrop of its colour")
         # Readings of one band near each other (cut out of clutter of its colour
