@@ -116,6 +116,23 @@ def test_a_shaded_band_end_is_found_where_it_meets_a_brighter_backdrop(sim_rig, 
         assert np.linalg.norm(mk.position_mm - shaded.positions_mm[i]) < 0.1, mk.name
 
 
+def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
+    """Across a blue band, a cyan box behind the robot just beyond the tip disc projects
+    higher on the band's colour than the band does: the band's edges are those of the run
+    on the blob's centre line (samples 16-24 here), not of the box's higher peak."""
+    from ruanvision.tracking.detect import _runs
+
+    S = 41
+    prof = np.full((3, S), -5.0)  # the pale body, a little yellow: below grey on blue
+    prof[:, 16:25] = 60.0  # the band
+    prof[:, 25:28] = 0.0  # the tip disc
+    prof[:, 30:39] = 140.0  # the cyan box beyond
+    first, last = _runs(prof, (18, 23))
+    assert (first == 16).all() and (last == 24).all()
+    first, last = _runs(prof)  # with no hint of where the band is: the box's run
+    assert (first == 30).all() and (last == 38).all()
+
+
 def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
     """Webcam JPEG, sway blur, tape rings and clutter of the rings' colours on the backdrop:
     every band is still a candidate, centred on its ring's image."""

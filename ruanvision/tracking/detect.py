@@ -584,13 +584,17 @@ def _linspace4(lo: float, hi: float) -> F64:
     return y
 
 
-def _runs(prof: F64) -> tuple[np.ndarray, np.ndarray]:
+def _runs(prof: F64, near: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per profile: first and last sample of the run above half-height that
-    holds the profile's peak; -1 where the run reaches the profile's end (the
-    edge is not on the profile)."""
+    holds the profile's peak (its peak between samples ``near`` [lo, hi), where
+    the band is: beyond its edges, clutter of a colour yet closer to the band's
+    direction than the band's own, such as a cyan box behind a blue band, may
+    peak higher); -1 where the run reaches the profile's end (the edge is not on
+    the profile)."""
     P, S = prof.shape
     rows = np.arange(P)
-    peak_i = np.argmax(prof, axis=1)
+    lo, hi = (0, S) if near is None else (max(0, near[0]), min(S, near[1]))
+    peak_i = lo + np.argmax(prof[:, lo:hi], axis=1)
     below = prof < (0.5 * (prof[rows, peak_i] + prof.min(axis=1)))[:, None]
     # Below-half samples before the peak, scanned backwards from it: the first one.
     before = below & (np.arange(S)[None, :] < peak_i[:, None])
@@ -667,7 +671,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     line = centre0 + t[:, None] * long_dir  # (P, 2) the profiles' points on the centre line
     pts = line[:, None, :] + s[None, :, None] * across[None, None, :]
     prof, across_luma = _sample2(field[0], pts - origin)
-    first, last = _runs(prof)
+    mid = round(reach / _SAMPLE_PX)  # the sample on the blob's centre line
+    half = max(2, round(0.5 * thick / _SAMPLE_PX))
+    first, last = _runs(prof, (mid - half, mid + half + 1))
     valid = (first > 0) & (last > 0)
     if valid.sum() < 3:
         raise _Rejected("no band edges across the blob")
