@@ -133,6 +133,34 @@ def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
     assert (first == 30).all() and (last == 38).all()
 
 
+def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
+    """A specular highlight on glossy tape (white light added to the band's colour, a few
+    pixels wide, across each band off its middle): the band's blob stays whole, as long as
+    without it, and the tracker measures every ring as before."""
+    cams, groups = setup
+    images = dict(scene.images)
+    for cam in cams:
+        view = detect_view(scene.images[cam.name], cam, groups, sim_rig.tracker)
+        image = scene.images[cam.name].copy()
+        clean = [band_near(view, cam, i, scene.positions_mm[i]) for i in range(len(sim_rig.markers))]
+        for d in clean:
+            along = np.array([d.axis_dir[1], -d.axis_dir[0]])
+            c = d.centre_px + 0.15 * d.length_px * along
+            h, v = 3.0 * along, (0.5 * d.width_px + 3.0) * d.axis_dir
+            stripe = np.zeros(image.shape[:2], np.uint8)
+            corners = np.array([c - h - v, c + h - v, c + h + v, c - h + v])
+            cv2.fillPoly(stripe, [corners.astype(np.int32)], 255)
+            image[stripe > 0] = (0.5 * image[stripe > 0] + 0.5 * 255).astype(np.uint8)
+        images[cam.name] = image
+        lit = detect_view(image, cam, groups, sim_rig.tracker)
+        for i, d in enumerate(clean):
+            got = band_near(lit, cam, i, scene.positions_mm[i])
+            assert got.length_px == pytest.approx(d.length_px, rel=0.03), (cam.name, i)
+    result = Tracker(sim_rig).track(images)
+    for i, m in enumerate(result.markers):
+        assert m.found and np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.1, m.name
+
+
 def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
     """Webcam JPEG, sway blur, tape rings and clutter of the rings' colours on the backdrop:
     every band is still a candidate, centred on its ring's image."""

@@ -42,6 +42,7 @@ from .model import BODY_BOTTOM, BODY_TOP, BOTTOM, SIDE, TOP, MarkerModel, Reach
 _SAMPLE_PX = 0.5  # step along a profile
 _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
 _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
+_HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,7 +170,11 @@ class _Colours:
         smin = math.ceil(settings.min_saturation * 255)
         vmin = math.ceil(settings.min_value * 255)
         self.hsv = hsv
-        self.sv = cv2.inRange(hsv, (0, smin, vmin), (255, 255, 255))
+        # A specular highlight on glossy tape is the light's colour added to the band's:
+        # its hue, bright, paler. It counts at half the saturation, or it splits the
+        # band's blob in two (each then too short for the band, or cut short by clutter).
+        self.sv = cv2.bitwise_or(cv2.inRange(hsv, (0, smin, vmin), (255, 255, 255)),
+                                 cv2.inRange(hsv, (0, smin // 2, _HIGHLIGHT_VALUE), (255, 255, 255)))
         self.hue = cv2.extractChannel(hsv, 0)
         self._body: dict[int, np.ndarray] = {}
 
