@@ -29,7 +29,8 @@ class SimRenderSettings:
         minimum=-1000.0, maximum=1000.0)
     ambient: float = setting(0.38, "ambient share of the lighting", minimum=0.0, maximum=1.0)
     diffuse: float = setting(0.62, "diffuse (Lambert) share of the lighting", minimum=0.0, maximum=10.0)
-    specular: float = setting(0.10, "specular highlight strength", minimum=0.0, maximum=10.0)
+    specular: float = setting(0.10, "specular highlight: the light's white added, times 255 levels at "
+                                    "its peak", minimum=0.0, maximum=10.0)
     exposure: float = setting(1.0, "exposure multiplier: above 1 brightens and clips", positive=True,
                               maximum=100.0)
     noise_std: float = setting(2.0, "sensor noise, standard deviation in 8-bit levels", minimum=0.0,

@@ -188,22 +188,31 @@ class CameraRenderer:
         view = quads.mean(axis=1) - self.eye
         front = np.einsum("ij,ij->i", normals, view) < 0
         base = np.asarray(self.scene.base_bgr, dtype=np.float64)
-        colours = base[None] * self._shade(normals[front], view[front])[:, None]
+        colours = self._lit(np.broadcast_to(base, (int(front.sum()), 3)), normals[front], view[front])
         polys: list[tuple[F64, F64]] = []
         face_n = np.array([0.0, 0.0, 1.0])
         if np.dot(face_n, -self.eye) < 0:  # the camera is below the base: it sees the lower face
-            polys.append((bottom, base * self._shade(face_n[None], (-self.eye)[None])))
+            polys.append((bottom, self._lit(base[None], face_n[None], (-self.eye)[None])[0]))
         return quads[front], colours, polys
 
     def _shade(self, normals: F64, view: F64) -> F64:
-        """Per-facet light (N,), from unit normals and eye-to-surface vectors."""
+        """Per-facet light (N,): ambient and Lambert, from unit normals (the
+        specular highlight is :meth:`_lit`'s)."""
         s = self.scene.settings
         lam = np.clip(normals @ self.light, 0.0, None)
+        return s.ambient + s.diffuse * lam
+
+    def _lit(self, colours: F64, normals: F64, view: F64) -> F64:
+        """Colours (N, 3) BGR of facets with unit normals (N, 3) seen along
+        eye-to-surface vectors (N, 3), lit: each colour times its ambient and
+        Lambert light, plus the specular highlight, which is the light's colour
+        (white) added to it, as a dielectric's (tape, silicone, PLA) is."""
+        s = self.scene.settings
         v = -view / np.linalg.norm(view, axis=1, keepdims=True)
         half = self.light[None, :] + v
         half /= np.linalg.norm(half, axis=1, keepdims=True)
         spec = np.clip(np.einsum("ij,ij->i", normals, half), 0.0, None) ** 24
-        return s.ambient + s.diffuse * lam + s.specular * spec * 255.0 / 200.0
+        return colours * self._shade(normals, view)[:, None] + (s.specular * 255.0 * spec)[:, None]
 
     # -- one frame ------------------------------------------------------------
     def _tube(self, centres: F64, rots: F64) -> tuple[F64, F64, F64]:
@@ -270,7 +279,8 @@ class CameraRenderer:
             r_in, r_out = sorted((r_prev, r_next))
             outer = centres[k] + dirs * (r_out * scene.facet_scale)
             if r_in == 0.0:
-                caps.append((outer, colour * self._shade(facing[None], (centres[k] - self.eye)[None])))
+                caps.append((outer, self._lit(np.asarray(colour, np.float64)[None], facing[None],
+                                              (centres[k] - self.eye)[None])[0]))
                 continue
             inner = centres[k] + dirs * (r_in * scene.facet_scale)
             quads.append(np.stack([outer, outer[j], inner[j], inner], axis=1))
@@ -292,8 +302,8 @@ class CameraRenderer:
         fq, fn, fa, caps = self._faces(centres, rots)
         quads = np.concatenate([tq, fq, self.base_quads])
         normals = np.concatenate([tn, fn])
-        shade = self._shade(normals, quads[: len(normals)].mean(axis=1) - self.eye)
-        colours = np.concatenate([np.concatenate([ta, fa]) * shade[:, None], self.base_colours])
+        lit = self._lit(np.concatenate([ta, fa]), normals, quads[: len(normals)].mean(axis=1) - self.eye)
+        colours = np.concatenate([lit, self.base_colours])
         polys = [*caps, *self.base_polys]
         n_q = len(quads)
         pts3 = np.concatenate([quads.reshape(-1, 3), *[p for p, _ in polys]])
