@@ -119,7 +119,8 @@ def test_a_shaded_band_end_is_found_where_it_meets_a_brighter_backdrop(sim_rig, 
 def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
     """Across a blue band, a cyan box behind the robot just beyond the tip disc projects
     higher on the band's colour than the band does: the band's edges are those of the run
-    on the blob's centre line (samples 16-24 here), not of the box's higher peak."""
+    on the blob's centre line (samples 16-24 here), not of the box's higher peak; and a red
+    cloth there, far below the body's level, does not open the band's run."""
     from ruanvision.tracking.detect import _runs
 
     S = 41
@@ -131,6 +132,12 @@ def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
     assert (first == 16).all() and (last == 24).all()
     first, last = _runs(prof)  # with no hint of where the band is: the box's run
     assert (first == 30).all() and (last == 38).all()
+    # A blue band on a red cloth: beyond the disc the profile falls far below the body's
+    # level, which would then lie above half-height; the band's run is still found.
+    prof[:, 30:39] = 0.0
+    prof[:, 28:] = -120.0
+    first, last = _runs(prof, (18, 23))
+    assert (first == 16).all() and (last == 24).all()
 
 
 def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):

@@ -595,12 +595,30 @@ def _runs(prof: F64, near: tuple[int, int] | None = None) -> tuple[np.ndarray, n
     the band is: beyond its edges, clutter of a colour yet closer to the band's
     direction than the band's own, such as a cyan box behind a blue band, may
     peak higher); -1 where the run reaches the profile's end (the edge is not on
-    the profile)."""
-    P, S = prof.shape
-    rows = np.arange(P)
+    the profile). Half-height is between the peak and the profile's lowest
+    level; where that leaves the run open at an end, between the peak and the
+    higher of the two sides' lowest levels: a backdrop of the opposite colour
+    beyond one edge (a blue band on a red cloth) lies far below the body beyond
+    the other, and puts the body above half-height."""
+    S = prof.shape[1]
     lo, hi = (0, S) if near is None else (max(0, near[0]), min(S, near[1]))
     peak_i = lo + np.argmax(prof[:, lo:hi], axis=1)
-    below = prof < (0.5 * (prof[rows, peak_i] + prof.min(axis=1)))[:, None]
+    idx = np.arange(S)[None, :]
+    first, last = _run_ends(prof, peak_i, prof.min(axis=1))
+    open_ = (first < 0) | (last < 0)
+    if open_.any():
+        p, k = prof[open_], peak_i[open_, None]
+        sides = np.maximum(np.where(idx <= k, p, np.inf).min(axis=1),
+                           np.where(idx >= k, p, np.inf).min(axis=1))
+        f2, l2 = _run_ends(p, peak_i[open_], sides)
+        first[open_], last[open_] = f2, l2
+    return first, last
+
+
+def _run_ends(prof: F64, peak_i: np.ndarray, base: F64) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_runs` for given peaks (P,) and base levels (P,)."""
+    P, S = prof.shape
+    below = prof < (0.5 * (prof[np.arange(P), peak_i] + base))[:, None]
     # Below-half samples before the peak, scanned backwards from it: the first one.
     before = below & (np.arange(S)[None, :] < peak_i[:, None])
     after = below & (np.arange(S)[None, :] > peak_i[:, None])
