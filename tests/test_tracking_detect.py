@@ -168,6 +168,31 @@ def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
         assert m.found and np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.1, m.name
 
 
+def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
+    """Glossy tape lit from the side shows a highlight close to the band's end, whose edges
+    are sharp changes of colour too. The silhouette is looked for from half a pixel inside
+    the outermost band sample on: the end, not the highlight's edge 1.5 px further in
+    (which a search from 2 px inside took, being the innermost)."""
+    from ruanvision.tracking.detect import _colour_steps
+
+    crop = np.zeros((9, 40, 3), np.float32)
+    crop[:] = (40, 40, 220)  # the red band (BGR)
+    crop[:, 17:20] = (190, 190, 255)  # a highlight
+    crop[:, 22:] = (60, 56, 52)  # the backdrop, from x = 21.5
+    crop = cv2.GaussianBlur(crop, (0, 0), 0.6)
+    colour = (crop, cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+              cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+    xs = np.arange(10.0, 30.0, 0.5)  # three profiles along +x, samples every half pixel
+    ys = np.array([3.0, 4.0, 5.0])
+    rel = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), axis=2)
+    dr = np.tile([1.0, 0.0], (3, 1))
+    at = np.full(3, int(np.searchsorted(xs, 21.0)))  # the outermost band sample: x = 21
+    got = _colour_steps(colour, rel, dr, at, 1, 4)
+    np.testing.assert_allclose(xs[0] + 0.5 * got, 21.5, atol=0.5)  # the highlight's blur pulls a little
+    old = _colour_steps(colour, rel, dr, at, 4, 4)
+    assert np.all(xs[0] + 0.5 * old < 20.5)  # the highlight's outer edge
+
+
 def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
     """Webcam JPEG, sway blur, tape rings and clutter of the rings' colours on the backdrop:
     every band is still a candidate, centred on its ring's image."""

@@ -473,9 +473,9 @@ def _norm3(x: F64) -> F64:
 
 
 def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr: F64,
-                  at: np.ndarray, reach: int) -> F64:
+                  at: np.ndarray, inward: int, reach: int) -> F64:
     """Sub-pixel position of the innermost sharp change of colour on each profile,
-    from ``_LEVEL_PX`` inside sample ``at`` to ``reach`` samples beyond it.
+    from ``inward`` samples inside sample ``at`` to ``reach`` samples beyond it.
 
     For silhouettes. An occlusion is the sharpest change of colour across a
     profile, of any channel, whatever the shading does: where a band's or the
@@ -493,8 +493,7 @@ def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, d
     gy = _sample(colour[2], rel)
     G = _norm3(gx * dr[:, None, 0:1] + gy * dr[:, None, 1:2])  # (P, S)
     P, S = G.shape
-    k = round(_LEVEL_PX / _SAMPLE_PX)
-    win = _clip(at[:, None] + np.arange(-k, reach + 1)[None, :], 1, S - 2)
+    win = _clip(at[:, None] + np.arange(-inward, reach + 1)[None, :], 1, S - 2)
     rows = np.arange(P)
     g, g_in, g_out = G[rows[:, None], win], G[rows[:, None], win - 1], G[rows[:, None], win + 1]
     peak = (g >= g_in) & (g > g_out) & (g >= 0.5 * g.max(axis=1, keepdims=True)) & (g > 6.0)
@@ -555,7 +554,7 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
     near = _norm3(bgr - beyond[:, None]) > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
-    pos = _colour_steps(colour, rel, dr, at, k)
+    pos = _colour_steps(colour, rel, dr, at, k, k)
     pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
     rr = np.arange(len(pos))
     contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
@@ -803,11 +802,13 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         fin = np.where(dark, sprof[rows_s, _clip(li - 2, 0, S_side - 1)], fin)
         fout = np.where(dark, sprof[rows_s, _clip(li + 4, 0, S_side - 1)], fout)
         good = okp & np.isfinite(fp) & (dark | (fin > 0.5 * inside_ref)) & (fin - fout > 0.3 * fin)
-        # The band's end is where its colour changes most sharply, beyond the
-        # outermost band sample by up to 2 px (a shaded end's faded colour
-        # still is the band's): the chroma's steepest fall or crossing above
-        # stands where no such step is found. A shaded end with one is kept.
-        at_step = _colour_steps(colour, srel, dr, np.maximum(lastin, 0), 2 * round(_LEVEL_PX / _SAMPLE_PX))
+        # The band's end is where its colour changes most sharply, from half a
+        # pixel inside the outermost band sample (further in, a glossy band's
+        # highlight or its shading's terminator may change as sharply) to 2 px
+        # beyond it (a shaded end's faded colour still is the band's): the
+        # chroma's steepest fall or crossing above stands where no such step is
+        # found. A shaded end with one is kept.
+        at_step = _colour_steps(colour, srel, dr, np.maximum(lastin, 0), 1, 2 * round(_LEVEL_PX / _SAMPLE_PX))
         stepped = np.isfinite(at_step)
         fp = np.where(stepped, at_step, fp)
         good |= okp & stepped & dark
