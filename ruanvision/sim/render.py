@@ -195,24 +195,18 @@ class CameraRenderer:
             polys.append((bottom, self._lit(base[None], face_n[None], (-self.eye)[None])[0]))
         return quads[front], colours, polys
 
-    def _shade(self, normals: F64, view: F64) -> F64:
-        """Per-facet light (N,): ambient and Lambert, from unit normals (the
-        specular highlight is :meth:`_lit`'s)."""
-        s = self.scene.settings
-        lam = np.clip(normals @ self.light, 0.0, None)
-        return s.ambient + s.diffuse * lam
-
     def _lit(self, colours: F64, normals: F64, view: F64) -> F64:
         """Colours (N, 3) BGR of facets with unit normals (N, 3) seen along
         eye-to-surface vectors (N, 3), lit: each colour times its ambient and
         Lambert light, plus the specular highlight, which is the light's colour
         (white) added to it, as a dielectric's (tape, silicone, PLA) is."""
         s = self.scene.settings
+        lam = np.clip(normals @ self.light, 0.0, None)
         v = -view / np.linalg.norm(view, axis=1, keepdims=True)
         half = self.light[None, :] + v
         half /= np.linalg.norm(half, axis=1, keepdims=True)
         spec = np.clip(np.einsum("ij,ij->i", normals, half), 0.0, None) ** 24
-        return colours * self._shade(normals, view)[:, None] + (s.specular * 255.0 * spec)[:, None]
+        return colours * (s.ambient + s.diffuse * lam)[:, None] + (s.specular * 255.0 * spec)[:, None]
 
     # -- one frame ------------------------------------------------------------
     def _tube(self, centres: F64, rots: F64) -> tuple[F64, F64, F64]:
