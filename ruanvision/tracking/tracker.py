@@ -355,33 +355,29 @@ class Tracker:
             u0 = axis_from_planes(self.cameras, start[:, i:i + 1], dirs[:, i:i + 1])
             if np.isfinite(c0).all() and np.isfinite(u0).all():
                 tried.append(self._fit([i], [p], c0, u0, warm=False)[0])
-        good = sorted((t for t in tried if t[0] is not None and not t[2]),
-                      key=lambda t: t[0].rms_px if t[0] is not None else math.inf)
+        good = sorted(((f, used, why) for f, used, why in tried if f is not None and not why),
+                      key=lambda t: t[0].rms_px)
         if not good:
             return first
-        best = good[0][0]
-        assert best is not None
-        distinct = [t for t in good if t[0] is not None
-                    and np.linalg.norm(t[0].centre_mm - best.centre_mm) > 2.0]
-        if distinct:
-            b = distinct[0][0]
-            assert b is not None
+        best, used, _ = good[0]
+        others = [f for f, _, _ in good[1:]]
+        far = [f for f in others if np.linalg.norm(f.centre_mm - best.centre_mm) > 2.0]
+        if far:
             places = ", ".join(f"[{v[0]:.1f}, {v[1]:.1f}, {v[2]:.1f}] mm"
-                               for v in (best.centre_mm, b.centre_mm))
-            return (None, good[0][1], f"ambiguous: bands of its colour fit in the views at two places "
-                                      f"({places}); clear the backdrop of its colour")
+                               for v in (best.centre_mm, far[0].centre_mm))
+            return (None, used, f"ambiguous: bands of its colour fit in the views at two places "
+                                f"({places}); clear the backdrop of its colour")
+        if not others:
+            return best, used, ""
         # Readings of one band near each other (cut out of clutter of its colour
         # at other lengths): the one that fits best, its uncertainty widened by
         # how far the others lie (each could be the right one).
-        others = [t[0] for t in good[1:] if t[0] is not None]
-        if not others:
-            return good[0]
-        d = np.array([o.centre_mm - best.centre_mm for o in others])
-        du = np.array([o.axis - best.axis for o in others])
+        d = np.array([f.centre_mm - best.centre_mm for f in others])
+        du = np.array([f.axis - best.axis for f in others])
         du -= np.outer(du @ best.axis, best.axis)  # across the axis
         widened = dataclasses.replace(best, position_cov_mm2=best.position_cov_mm2 + 0.5 * d.T @ d,
                                       axis_cov=best.axis_cov + 0.5 * du.T @ du)
-        return (widened, good[0][1], good[0][2])
+        return widened, used, ""
 
     def _fit(self, idx: list[int], picks: list[dict[int, BandDetection]], pos: F64, ax: F64, *,
              warm: bool) -> list[tuple[BandFit | None, list[int], str]]:
