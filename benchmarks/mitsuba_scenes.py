@@ -536,6 +536,18 @@ class Build:
     disc_thickness_mm: float
 
 
+def disc_spans(shape: Sequence[SegmentShape], build: Build) -> list[tuple[float, float]]:
+    """Per disc, (start, end) arc length (mm from the base) on the (possibly shortened)
+    segments: the joint discs straddle the segment ends, the tip disc lies inside the last
+    segment's. Empty where the build has no discs (thickness 0, or no wider than the body)."""
+    t = build.disc_thickness_mm
+    if not (t > 0 and build.disc_radius_mm > build.body_radius_mm):
+        return []
+    ends = np.cumsum([s.length_mm for s in shape])
+    return [(float(e - t), float(e)) if k == len(ends) - 1 else (float(e - t / 2), float(e + t / 2))
+            for k, e in enumerate(ends)]
+
+
 def band_spans(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> list[tuple[float, float, float]]:
     """Per marker: (centre, start, end) arc length (mm from the base) of its band on the
     (possibly shortened) segments.
@@ -545,14 +557,10 @@ def band_spans(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> list[tu
     on it move and shrink with the silicone. A band never runs into a disc: one that would
     (wider than nominal next to a disc) lies against the disc's face instead."""
     t = build.disc_thickness_mm
-    has_discs = t > 0 and build.disc_radius_mm > build.body_radius_mm
+    discs = disc_spans(shape, build)
+    has_discs = bool(discs)
     n_seg = len(shape)
     starts = np.concatenate([[0.0], np.cumsum([s.length_mm for s in shape])])
-    discs = []  # material [start, end] of every disc on the shortened robot
-    if has_discs:
-        for k in range(n_seg):
-            e = starts[k + 1]
-            discs.append((e - t, e) if k == n_seg - 1 else (e - t / 2, e + t / 2))
     out = []
     for i, m in enumerate(rig.markers):
         k = m.segment - 1
@@ -583,9 +591,8 @@ def robot_meshes(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> dict[
         if b - a > 1e-6:
             P, R = bb.frames(_stations(a, b))
             body.append(swept_tube(P, R, build.body_radius_mm))
-    t = build.disc_thickness_mm
-    has_discs = t > 0 and build.disc_radius_mm > build.body_radius_mm
-    if not has_discs:  # else the tip disc closes it (a cap in its face would z-fight with it)
+    spans_d = disc_spans(shape, build)
+    if not spans_d:  # else the tip disc closes it (a cap in its face would z-fight with it)
         P, R = bb.frames(np.array([bb.length_mm]))
         body.append(annulus(P[0], R[0], 0.0, build.body_radius_mm, 1.0))
     meshes["body"] = merge(body)
@@ -598,13 +605,9 @@ def robot_meshes(rig: Rig, shape: Sequence[SegmentShape], build: Build) -> dict[
                       annulus(P[-1], R[-1], build.body_radius_mm, r, 1.0)]
         meshes[f"band_{i}"] = merge(parts)
     discs = []
-    if has_discs:
-        ends = np.cumsum([s.length_mm for s in shape])
-        for k, e in enumerate(ends):
-            last = k == len(ends) - 1
-            centre = e - t / 2 if last else e
-            P, R = bb.frames(np.array([centre]))
-            discs.append(closed_cylinder(P[0], R[0], build.disc_radius_mm, -t / 2, t / 2))
+    for d0, d1 in spans_d:
+        P, R = bb.frames(np.array([0.5 * (d0 + d1)]))
+        discs.append(closed_cylinder(P[0], R[0], build.disc_radius_mm, -0.5 * (d1 - d0), 0.5 * (d1 - d0)))
     meshes["discs"] = merge(discs)
     return meshes
 
