@@ -173,7 +173,7 @@ def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
     are sharp changes of colour too. The silhouette is looked for from half a pixel inside
     the outermost band sample on: the end, not the highlight's edge 1.5 px further in
     (which a search from 2 px inside took, being the innermost)."""
-    from ruanvision.tracking.detect import _colour_steps
+    from ruanvision.tracking.detect import _colour_steps, _directional, _norm3
 
     crop = np.zeros((9, 40, 3), np.float32)
     crop[:] = (40, 40, 220)  # the red band (BGR)
@@ -187,9 +187,10 @@ def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
     rel = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), axis=2)
     dr = np.tile([1.0, 0.0], (3, 1))
     at = np.full(3, int(np.searchsorted(xs, 21.0)))  # the outermost band sample: x = 21
-    got = _colour_steps(colour, rel, dr, at, 1, 4)
+    G = _norm3(_directional(colour, rel, dr, at, -6, 6))  # both windows and a sample either side
+    got = _colour_steps(G, at, 1, 4)
     np.testing.assert_allclose(xs[0] + 0.5 * got, 21.5, atol=0.5)  # the highlight's blur pulls a little
-    old = _colour_steps(colour, rel, dr, at, 4, 4)
+    old = _colour_steps(G, at, 4, 4)
     assert np.all(xs[0] + 0.5 * old < 20.5)  # the highlight's outer edge
 
 

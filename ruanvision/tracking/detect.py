@@ -42,6 +42,7 @@ from .model import BODY_BOTTOM, BODY_TOP, BOTTOM, SIDE, TOP, MarkerModel, Reach
 _SAMPLE_PX = 0.5  # step along a profile
 _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
 _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
+_LUMA_BGR = np.array([0.114, 0.587, 0.299])  # OpenCV's BGR-to-grey weights
 _HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
 
 
@@ -292,6 +293,17 @@ def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
     return out[:, 0].astype(np.float64).reshape(shp), out[:, 1].astype(np.float64).reshape(shp)
 
 
+def _sample2_grid(field: np.ndarray, first: F64, row_step: F64, col_step: F64,
+                  shape: tuple[int, int]) -> tuple[F64, F64]:
+    """:func:`_sample2` on a regular grid of (rows, columns) ``shape``: sample
+    (i, j) at ``first + i * row_step + j * col_step`` (pixel positions in the
+    image). One affine warp: no map of the points to build."""
+    M = np.column_stack([col_step, row_step, first])
+    out = cv2.warpAffine(field, M, (shape[1], shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_REPLICATE)
+    return out[..., 0].astype(np.float64), out[..., 1].astype(np.float64)
+
+
 def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """np.clip without its Python-level checks (the same values)."""
     return np.minimum(np.maximum(x, lo), hi)
@@ -472,8 +484,23 @@ def _norm3(x: F64) -> F64:
     return np.sqrt(np.einsum("...c,...c->...", x, x))
 
 
-def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr: F64,
-                  at: np.ndarray, inward: int, reach: int) -> F64:
+def _directional(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr: F64,
+                 at: np.ndarray, lo: int, hi: int) -> F64:
+    """(P, S, 3) the colour's derivative along each profile, per BGR channel,
+    from sample ``at + lo`` to ``at + hi`` of each (clipped to the profile) and
+    zero elsewhere: what the silhouette searches read, near the band's end.
+    ``colour`` is the crop (float BGR) and its x and y gradients, ``rel`` (P, S,
+    2) the profiles' samples in it, running along dr (P, 2)."""
+    P, S = rel.shape[:2]
+    rows = np.arange(P)[:, None]
+    gi = _clip(at[:, None] + np.arange(lo, hi + 1)[None, :], 0, S - 1)
+    pts = rel[rows, gi]
+    out = np.zeros((P, S, 3))
+    out[rows, gi] = _sample(colour[1], pts) * dr[:, None, 0:1] + _sample(colour[2], pts) * dr[:, None, 1:2]
+    return out
+
+
+def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int) -> F64:
     """Sub-pixel position of the innermost sharp change of colour on each profile,
     from ``inward`` samples inside sample ``at`` to ``reach`` samples beyond it.
 
@@ -482,16 +509,13 @@ def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, d
     body's end is shaded, its colour fades toward the limb (from the light's
     terminator on), and the chroma's or brightness's steepest fall lies inside
     the limb, up to a few pixels, while the step onto the backdrop, brighter or
-    darker, stays sharp. The magnitude of the colour gradient along the
-    profile (BGR, from smooth Sobel images: ``colour`` is the crop and its x and
-    y derivatives; rel (P, S, 2) the profiles' samples in it, dr (P, 2) their
-    directions) has its innermost local peak of at least half the window's
-    largest there; a parabola through its neighbours places it. A peak under 6
-    levels per pixel is noise. Returns positions (samples; NaN where none).
+    darker, stays sharp. ``G`` (P, S) is the magnitude of the colour gradient
+    along the profiles (BGR, from :func:`_directional`, which must cover the
+    window and a sample either side of it); its innermost local
+    peak of at least half the window's largest there is the step, placed by a
+    parabola through its neighbours. A peak under 6 levels per pixel is noise.
+    Returns positions (samples; NaN where none).
     """
-    gx = _sample(colour[1], rel)  # (P, S, 3)
-    gy = _sample(colour[2], rel)
-    G = _norm3(gx * dr[:, None, 0:1] + gy * dr[:, None, 1:2])  # (P, S)
     P, S = G.shape
     win = _clip(at[:, None] + np.arange(-inward, reach + 1)[None, :], 1, S - 2)
     rows = np.arange(P)
@@ -504,7 +528,7 @@ def _colour_steps(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, d
     return np.where(peak.any(axis=1) & (np.abs(off) <= 1.0), c + off, np.nan)
 
 
-def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: F64, centre0: F64,
+def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
                       long_dir: F64, across: F64, midline: object, length: float, thick: float,
                       band_level: float, colour: tuple[np.ndarray, np.ndarray, np.ndarray]
                       ) -> tuple[F64, np.ndarray, np.ndarray, F64]:
@@ -536,11 +560,11 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
             starts.append(centre0 + te * long_dir + (mid(te) + side * gaps)[:, None] * across)
     st0, dr, kind_all = np.vstack(starts), _BODY_SIGNS * long_dir, _BODY_KINDS
     spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
-    h, w = field[0].shape[:2]
+    h, w = field.shape[:2]
     rel = spts - origin
     inside_crop = ((rel[..., 0] >= 0) & (rel[..., 0] <= w - 1) & (rel[..., 1] >= 0)
                    & (rel[..., 1] <= h - 1)).all(axis=1)
-    chroma, _ = _sample2(field[0], rel)
+    chroma, _ = _sample2(field, rel)
     bgr = _sample(colour[0], rel)  # (P, S, 3)
     k = round(_LEVEL_PX / _SAMPLE_PX)
     S = bgr.shape[1]
@@ -554,7 +578,7 @@ def _body_silhouettes(field: tuple[np.ndarray, np.ndarray, np.ndarray], origin: 
     near = _norm3(bgr - beyond[:, None]) > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
-    pos = _colour_steps(colour, rel, dr, at, k, k)
+    pos = _colour_steps(_norm3(_directional(colour, rel, dr, at, -k - 2, k + 2)), at, k, k)
     pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
     rr = np.arange(len(pos))
     contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
@@ -670,18 +694,14 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     signal = cv2.transform(crop_f,
                            group.chroma_bgr.reshape(1, 3).astype(np.float32))
     origin = np.array([cx0, cy0], dtype=np.float64)
-    # Everything the profiles read, sampled together: the chroma signal and its
-    # gradient (from a smooth Sobel: a bilinear profile's derivative has no
-    # sub-pixel peak), and brightness and its gradient.
+    # Everything the profiles read: the chroma signal and brightness, sampled
+    # together; and the colour and its gradient, all three channels (from a
+    # smooth Sobel: a bilinear profile's derivative has no sub-pixel peak),
+    # where the silhouettes are. The signal's and brightness's gradients are
+    # the colour gradient's projections (both are linear in the colour), taken
+    # at the samples that need them.
     luma = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    # Three two-channel images: the signal and brightness, the signal's
-    # gradient, the brightness's gradient (each profile reads what it needs).
-    field = (cv2.merge([signal, luma]),
-             cv2.merge([cv2.Sobel(signal, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                        cv2.Sobel(signal, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]),
-             cv2.merge([cv2.Sobel(luma, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                        cv2.Sobel(luma, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)]))
-    # The colour and its gradient, all three channels: where the silhouettes are.
+    field = cv2.merge([signal, luma])
     colour = (crop_f, cv2.Sobel(crop_f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
               cv2.Sobel(crop_f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
@@ -691,8 +711,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     t = (np.arange(n_prof) - (n_prof - 1) / 2) * (0.86 * length / max(n_prof - 1, 1))
     s = np.arange(-reach, reach + 1e-9, _SAMPLE_PX)
     line = centre0 + t[:, None] * long_dir  # (P, 2) the profiles' points on the centre line
-    pts = line[:, None, :] + s[None, :, None] * across[None, None, :]
-    prof, across_luma = _sample2(field[0], pts - origin)
+    prof, across_luma = _sample2_grid(field, line[0] + s[0] * across - origin, line[1] - line[0],
+                                      _SAMPLE_PX * across, (n_prof, len(s)))
     mid = round(reach / _SAMPLE_PX)  # the sample on the blob's centre line
     half = max(2, round(0.5 * thick / _SAMPLE_PX))
     first, last = _runs(prof, (mid - half, mid + half + 1))
@@ -774,9 +794,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         dr = np.repeat([-1.0, 1.0], n_side)[:, None] * long_dir
         spts = st0[:, None, :] + sl[None, :, None] * dr[:, None, :]
         srel = spts - origin
-        sprof, sluma = _sample2(field[0], srel)
-        sgx, sgy = _sample2(field[1], srel)
-        sgrad = sgx * dr[:, 0:1] + sgy * dr[:, 1:2]
+        sprof, sluma = _sample2(field, srel)
         # The outermost band sample of each profile: the last of the band's colour.
         # Colour over brightness keeps a band's shaded end (its limb turning from
         # the light, a shadow across it) as much the band's as its lit middle,
@@ -788,6 +806,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         lastin = np.where(above, idx, -1).max(axis=1)
         S_side = sprof.shape[1]
         okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < S_side - 1)
+        # The colour's rate along each profile (P, S, 3), where the searches
+        # below read it: from k + 1 samples inside the outermost band sample
+        # (the steepest fall's window and its neighbour) to 2 k + 2 beyond.
+        k_lv = round(_LEVEL_PX / _SAMPLE_PX)
+        sdir = _directional(colour, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 2)
+        sgrad = sdir @ group.chroma_bgr
         fp, fin, fout = _edge_peak(sgrad, sprof, np.maximum(lastin, 0))
         # Where the band's end is dark (shaded), its colour's steepest step is the
         # shadow's edge, not the band's: there the colour-over-brightness crossing
@@ -808,13 +832,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         # beyond it (a shaded end's faded colour still is the band's): the
         # chroma's steepest fall or crossing above stands where no such step is
         # found. A shaded end with one is kept.
-        at_step = _colour_steps(colour, srel, dr, np.maximum(lastin, 0), 1, 2 * round(_LEVEL_PX / _SAMPLE_PX))
+        at_step = _colour_steps(_norm3(sdir), np.maximum(lastin, 0), 1, 2 * round(_LEVEL_PX / _SAMPLE_PX))
         stepped = np.isfinite(at_step)
         fp = np.where(stepped, at_step, fp)
         good |= okp & stepped & dark
         if blurred:
-            lgx, lgy = _sample2(field[2], srel)
-            luma_grad = lgx * dr[:, 0:1] + lgy * dr[:, 1:2]
+            luma_grad = sdir @ _LUMA_BGR
             fp = _luma_silhouettes(sluma, luma_grad, np.maximum(lastin, 0), fp, good & ~dark)
         dist = fp * _SAMPLE_PX + sl[0]
         side_pts = st0[good] + dist[good, None] * dr[good]
