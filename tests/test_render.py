@@ -65,7 +65,10 @@ def test_rest_rings_are_centred_and_as_wide_as_the_band(sim_rig):
             mask = ring_mask(images[name], marker.color_rgb)
             u, v = cam.project(shape.marker_positions_mm[i])[0]
             xs = np.nonzero(mask)[1]
-            assert np.mean(xs) == pytest.approx(u, abs=0.5)
+            # Within a pixel (a ring 1 mm off its place is 2 px off): the hue mask
+            # loses part of the shaded end, whose blurred pixels, mixed in linear
+            # light as a camera mixes them, take the backdrop's hue.
+            assert np.mean(xs) == pytest.approx(u, abs=1.0)
             # Seen from the side, the band's image height is its width in mm.
             col = mask[:, round(u)]
             rows = np.nonzero(col)[0]
@@ -97,13 +100,21 @@ def test_body_silhouette_is_where_rays_graze_the_body(sim_rig):
             left, right = cam.project([[-b, a, z], [b, a, z]])[:, 0]
             row_index = round(cam.project([[0, 0, z]])[0, 1])
             bg = renderer.background[row_index, :, 1].astype(float)
-            cov = np.clip((image[row_index, :, 1] - bg) / (body_g - bg), 0.0, 1.0)
+            # Coverage is linear in light (pixels sum it; sRGB encodes it after).
+            cov = np.clip((_linear(image[row_index, :, 1]) - _linear(bg)) / (_linear(body_g) - _linear(bg)),
+                          0.0, 1.0)
             lo, hi = int(np.floor(left)), int(np.ceil(right))
             width = cov[lo - 2:lo + 3].sum() + (hi - 2 - (lo + 3)) + cov[hi - 2:hi + 3].sum()
             errors.append(width - (right - left))
     errors = np.asarray(errors)
     assert abs(errors.mean()) < 0.08
     assert np.abs(errors).max() < 0.45
+
+
+def _linear(levels):
+    """sRGB levels (0-255) -> linear light (0-1), the standard's curve."""
+    c = np.asarray(levels, dtype=np.float64) / 255.0
+    return np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92)
 
 
 def _widths_px(sim_rig, settings, z_mm: float) -> float:
@@ -115,8 +126,8 @@ def _widths_px(sim_rig, settings, z_mm: float) -> float:
     image = renderer.render(SimRobot(sim_rig).settled_shape("0/0"))
     cam = renderer.camera
     row = round(cam.project([[0.0, 0.0, z_mm]])[0, 1])
-    bg = renderer.background[row, :, :].astype(float)
-    line = image[row].astype(float)
+    bg = _linear(renderer.background[row, :, :])
+    line = _linear(image[row])
     x = round(cam.project([[0.0, 0.0, z_mm]])[0, 0])
     cov = np.clip(np.abs(line - bg).sum(axis=1) / np.abs(line[x] - bg[x]).sum(), 0.0, 1.0)
     return float(cov.sum())

@@ -9,7 +9,11 @@ specular), painted far to near into a supersampled window around the robot,
 then box-filtered down: edges carry sub-pixel information as a real sensor's
 do. Lens blur, the robot's sway during the exposure, exposure and sensor noise
 follow, and the frame is delivered as a USB webcam delivers it: JPEG with 4:2:0
-chroma. Images are BGR uint8, as OpenCV reads and writes them.
+chroma. Light mixes as it does in a camera: the box filter, the lens blur and
+the sway average linear light, and the sRGB encoding comes after (so where a
+bright surface meets a dark one, the encoded edge lies toward the dark side,
+by a few tenths of a pixel with a pixel of blur, as in a real camera's frames).
+Images are BGR uint8, as OpenCV reads and writes them.
 
 A real rig is not the rig file: the ring bands (tape) stand a little proud of
 the body, the cast body is a few tenths of a millimetre off its nominal
@@ -39,6 +43,21 @@ _STEP_MM = 2.0  # facet length along the body
 _NEAR_MM = 1.0
 _FRONT_FACETS = 28  # regular facets across the visible half of each ring
 _SIDE_FACET_RAD = math.radians(10.0)  # the facet next to each silhouette point
+
+
+def _to_linear(srgb: np.ndarray) -> np.ndarray:
+    """sRGB levels (0-255, float32) -> linear light (0-1): where light mixes."""
+    c = np.maximum(srgb, 0.0) * np.float32(1.0 / 255.0)
+    return np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92).astype(np.float32)
+
+
+def _to_srgb(lin: np.ndarray) -> np.ndarray:
+    """Linear light (0-1) -> sRGB levels (0-255, float32)."""
+    c = np.maximum(lin, 0.0)
+    return (255.0 * np.where(c > 0.0031308, 1.055 * c ** (1.0 / 2.4) - 0.055, 12.92 * c)).astype(np.float32)
+
+
+_LINEAR_LUT = _to_linear(np.arange(256, dtype=np.float32))  # uint8 sRGB -> linear
 
 
 @dataclass(frozen=True)
@@ -337,8 +356,11 @@ class CameraRenderer:
         for _, fixed_poly, paint in items:
             cv2.fillConvexPoly(canvas, fixed_poly, paint, cv2.LINE_8, _SHIFT)
         _close_pinholes(canvas)
-        img[y0:y1, x0:x1] = cv2.resize(canvas[:, :, :3], (x1 - x0, y1 - y0),
-                                       interpolation=cv2.INTER_AREA)
+        # A pixel sums the light that falls on it: the box filter averages linear
+        # light, not the sRGB levels (averaged in sRGB, an edge between a bright
+        # and a dark surface would sit where a real sensor does not put it).
+        img[y0:y1, x0:x1] = _to_srgb(cv2.resize(_LINEAR_LUT[canvas[:, :, :3]], (x1 - x0, y1 - y0),
+                                                interpolation=cv2.INTER_AREA))
         return self._finish(img, (x0, y0, x1, y1), exposure, noise_std)
 
     def _finish(self, img: np.ndarray, roi: tuple[int, int, int, int] | None,
@@ -349,14 +371,14 @@ class CameraRenderer:
         if roi is not None and (s.blur_px > 0 or sway > 0.3):
             m = math.ceil(4 * s.blur_px + sway) + 1
             x0, y0, x1, y1 = max(0, roi[0] - m), max(0, roi[1] - m), min(w, roi[2] + m), min(h, roi[3] + m)
-            patch = img[y0:y1, x0:x1]
+            patch = _to_linear(img[y0:y1, x0:x1])  # the optics and the motion blur light
             if sway > 0.3:
                 # The hanging robot sways mostly sideways: a short line blur, mostly horizontal.
                 patch = cv2.filter2D(patch, -1, _line_kernel(sway, self._rng.normal(0.0, 0.35)),
                                      borderType=cv2.BORDER_REPLICATE)
             if s.blur_px > 0:
                 patch = cv2.GaussianBlur(patch, (0, 0), s.blur_px)
-            img[y0:y1, x0:x1] = patch
+            img[y0:y1, x0:x1] = _to_srgb(patch)
         gain = s.exposure if exposure is None else exposure
         std = s.noise_std if noise_std is None else noise_std
         if std > 0:

@@ -44,6 +44,12 @@ _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from th
 _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
 _LUMA_BGR = np.array([0.114, 0.587, 0.299])  # OpenCV's BGR-to-grey weights
 _HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
+# sRGB levels -> linear light (0-255): a camera's optics and pixels mix light
+# linearly and the sRGB encoding comes after, so an edge's blurred step is
+# symmetric in linear light and not in the levels.
+_SRGB_TO_LINEAR = (255.0 * np.where(np.arange(256) / 255.0 > 0.04045,
+                                    ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4,
+                                    np.arange(256) / 255.0 / 12.92)).astype(np.float32)
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,15 +299,16 @@ def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
     return out[:, 0].astype(np.float64).reshape(shp), out[:, 1].astype(np.float64).reshape(shp)
 
 
-def _sample2_grid(field: np.ndarray, first: F64, row_step: F64, col_step: F64,
-                  shape: tuple[int, int]) -> tuple[F64, F64]:
-    """:func:`_sample2` on a regular grid of (rows, columns) ``shape``: sample
-    (i, j) at ``first + i * row_step + j * col_step`` (pixel positions in the
-    image). One affine warp: no map of the points to build."""
+def _sample_grid(image: np.ndarray, grid: tuple[F64, F64, F64, tuple[int, int]]) -> F64:
+    """Bilinear samples of a float32 image on a regular grid ``(first, row_step,
+    col_step, (rows, columns))``: sample (i, j) at ``first + i * row_step + j *
+    col_step`` (pixel positions in the image); (rows, columns[, channels]).
+    One affine warp: no map of the points to build."""
+    first, row_step, col_step, shape = grid
     M = np.column_stack([col_step, row_step, first])
-    out = cv2.warpAffine(field, M, (shape[1], shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    out = cv2.warpAffine(image, M, (shape[1], shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
-    return out[..., 0].astype(np.float64), out[..., 1].astype(np.float64)
+    return out.astype(np.float64)
 
 
 def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -422,7 +429,8 @@ def _luma_edges(luma: F64, prof: F64, r_pos: F64, f_pos: F64, s: F64,
     brighter than the body beyond it, the luma profile's half-way crossing,
     searched near the chroma edge, places the edge better. Profiles where luma
     does not contrast, or disagrees with chroma by more than a pixel, keep the
-    chroma edge. luma: (P, S) brightness along the same profiles as ``prof``.
+    chroma edge (``top``, ``bot``). luma: (P, S) brightness along the same
+    profiles as ``prof``.
     """
     rows = np.flatnonzero(use)
     if len(rows) == 0:
@@ -500,7 +508,7 @@ def _directional(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr
     return out
 
 
-def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int) -> F64:
+def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | None) -> F64:
     """Sub-pixel position of the innermost sharp change of colour on each profile,
     from ``inward`` samples inside sample ``at`` to ``reach`` samples beyond it.
 
@@ -514,7 +522,14 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int) -> F64:
     window and a sample either side of it); its innermost local
     peak of at least half the window's largest there is the step, placed by a
     parabola through its neighbours. A peak under 6 levels per pixel is noise.
-    Returns positions (samples; NaN where none).
+    With ``G_lin`` (a lossless frame), the peak found in the sRGB levels is
+    placed in linear light: G_lin, the same magnitude from the crop in linear
+    light (over the window and two samples either side of it), has its own
+    peak within a pixel of the levels' (a blurred step between a bright and a
+    dark surface is steepest in linear light at its middle, in the levels
+    toward the dark side, by a few tenths of a pixel with a pixel of blur),
+    and the parabola goes through that one. Returns positions (samples; NaN
+    where none).
     """
     P, S = G.shape
     win = _clip(at[:, None] + np.arange(-inward, reach + 1)[None, :], 1, S - 2)
@@ -522,6 +537,13 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int) -> F64:
     g, g_in, g_out = G[rows[:, None], win], G[rows[:, None], win - 1], G[rows[:, None], win + 1]
     peak = (g >= g_in) & (g > g_out) & (g >= 0.5 * g.max(axis=1, keepdims=True)) & (g > 6.0)
     c = win[rows, np.argmax(peak, axis=1)]
+    if G_lin is not None:
+        near = _clip(c[:, None] + np.arange(-2, 3)[None, :], 1, S - 2)
+        c_lin = near[rows, np.argmax(G_lin[rows[:, None], near], axis=1)]
+        a, b, e = G_lin[rows, c_lin - 1], G_lin[rows, c_lin], G_lin[rows, c_lin + 1]
+        lin = (b >= a) & (b >= e) & (b > 0)
+        c = np.where(lin, c_lin, c)
+        G = np.where(lin[:, None], G_lin, G)
     a, b, e = G[rows, c - 1], G[rows, c], G[rows, c + 1]
     den = a - 2.0 * b + e
     off = np.where(den < 0, 0.5 * (a - e) / np.where(den < 0, den, -1.0), np.nan)
@@ -530,7 +552,8 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int) -> F64:
 
 def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
                       long_dir: F64, across: F64, midline: object, length: float, thick: float,
-                      band_level: float, colour: tuple[np.ndarray, np.ndarray, np.ndarray]
+                      band_level: float, colour: tuple[np.ndarray, np.ndarray, np.ndarray],
+                      linear: tuple[np.ndarray, np.ndarray, np.ndarray] | None
                       ) -> tuple[F64, np.ndarray, np.ndarray, F64]:
     """Points (K, 2) of the body's silhouettes just beyond the band's top and
     bottom edges, their kinds (BODY_TOP, BODY_BOTTOM), groups (two per kind:
@@ -547,7 +570,9 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     further in; see :func:`_colour_steps`), by at least 10 levels and 40 % of
     the body's mean difference from the backdrop (a shaded body's
     silhouette, barely above a dark backdrop's noise, is left out), near the
-    band's ends. ``colour``: the crop (float BGR) and its x and y gradients.
+    band's ends. ``colour``: the crop (float BGR) and its x and y gradients;
+    ``linear``: the same in linear light, where a lossless frame's steps are
+    placed (None: in the levels).
     """
     mid = typing.cast("typing.Callable[[float], float]", midline)
     back = min(0.25 * length, 1.5 * thick + 3.0)
@@ -578,7 +603,8 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     near = _norm3(bgr - beyond[:, None]) > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
-    pos = _colour_steps(_norm3(_directional(colour, rel, dr, at, -k - 2, k + 2)), at, k, k)
+    pos = _colour_steps(_norm3(_directional(colour, rel, dr, at, -k - 3, k + 3)), at, k, k,
+                        None if linear is None else _norm3(_directional(linear, rel, dr, at, -k - 3, k + 3)))
     pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
     rr = np.arange(len(pos))
     contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
@@ -711,8 +737,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     t = (np.arange(n_prof) - (n_prof - 1) / 2) * (0.86 * length / max(n_prof - 1, 1))
     s = np.arange(-reach, reach + 1e-9, _SAMPLE_PX)
     line = centre0 + t[:, None] * long_dir  # (P, 2) the profiles' points on the centre line
-    prof, across_luma = _sample2_grid(field, line[0] + s[0] * across - origin, line[1] - line[0],
-                                      _SAMPLE_PX * across, (n_prof, len(s)))
+    grid = (line[0] + s[0] * across - origin, line[1] - line[0], _SAMPLE_PX * across, (n_prof, len(s)))
+    sampled = _sample_grid(field, grid)
+    prof, across_luma = np.ascontiguousarray(sampled[..., 0]), np.ascontiguousarray(sampled[..., 1])
     mid = round(reach / _SAMPLE_PX)  # the sample on the blob's centre line
     half = max(2, round(0.5 * thick / _SAMPLE_PX))
     first, last = _runs(prof, (mid - half, mid + half + 1))
@@ -742,8 +769,30 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
             frame["blurred"] = blurred
     # The edge points the fit gets; the band's shape and rectangle keep the
     # colour edges, which follow the band whatever its brightness does.
-    top_fit, bot_fit = (_luma_edges(across_luma, prof, r_pos, f_pos, s, top, bot, even)
-                        if blurred else (top, bot))
+    # A lossless frame's edges are placed in linear light, where the optics and
+    # the pixels mixed it (an edge between a dark band and the pale body is
+    # half-way at its middle in linear light, in the sRGB levels a few tenths
+    # of a pixel into the band): the chroma signal's half-way crossing near the
+    # levels', and the silhouettes' steps (:func:`_colour_steps`). A webcam's
+    # JPEG blurs the colour in the levels (4:2:0), after the optics: there
+    # every edge stays in the levels, which keeps them consistent with each
+    # other (their common shift is the band's radius and width, fitted);
+    # measured on both benchmark sources, linear light there gave no better
+    # positions and worse axes.
+    linear = None
+    top_l, bot_l = top, bot
+    if not blurred:
+        crop_l = _SRGB_TO_LINEAR[crop]
+        linear = (crop_l, cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                  cv2.Sobel(crop_l, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+        prof_l = _sample_grid(cv2.transform(crop_l, group.chroma_bgr.reshape(1, 3).astype(np.float32)), grid)
+        top_l = _edge(prof_l, np.maximum(first, 0), +1)[0] * _SAMPLE_PX + s[0]
+        bot_l = _edge(prof_l, np.maximum(last, 0), -1)[0] * _SAMPLE_PX + s[0]
+        # (NaN compares False: the levels' crossing stays.)
+        top_l = np.where(np.abs(top_l - top) < 2.0, top_l, top)
+        bot_l = np.where(np.abs(bot_l - bot) < 2.0, bot_l, bot)
+    top_fit, bot_fit = (_luma_edges(across_luma, prof, r_pos, f_pos, s, top_l, bot_l, even)
+                        if blurred else (top_l, bot_l))
     # A band's edges are smooth curves (arcs of ellipses); a blob of noise is ragged.
     def raggedness(a: F64, b: F64) -> float:
         return max(_median(np.abs(_diff2(a[even]))), _median(np.abs(_diff2(b[even]))))
@@ -807,10 +856,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         S_side = sprof.shape[1]
         okp = (lastin > int(_LEVEL_PX / _SAMPLE_PX) + 1) & (lastin < S_side - 1)
         # The colour's rate along each profile (P, S, 3), where the searches
-        # below read it: from k + 1 samples inside the outermost band sample
-        # (the steepest fall's window and its neighbour) to 2 k + 2 beyond.
+        # below read it: from k + 2 samples inside the outermost band sample
+        # (the steepest fall's window and its neighbour) to 2 k + 3 beyond
+        # (the colour step's window, the pixel around it where linear light
+        # places it, and a neighbour).
         k_lv = round(_LEVEL_PX / _SAMPLE_PX)
-        sdir = _directional(colour, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 2)
+        sdir = _directional(colour, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 3)
         sgrad = sdir @ group.chroma_bgr
         fp, fin, fout = _edge_peak(sgrad, sprof, np.maximum(lastin, 0))
         # Where the band's end is dark (shaded), its colour's steepest step is the
@@ -832,7 +883,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         # beyond it (a shaded end's faded colour still is the band's): the
         # chroma's steepest fall or crossing above stands where no such step is
         # found. A shaded end with one is kept.
-        at_step = _colour_steps(_norm3(sdir), np.maximum(lastin, 0), 1, 2 * round(_LEVEL_PX / _SAMPLE_PX))
+        at_step = _colour_steps(_norm3(sdir), np.maximum(lastin, 0), 1, 2 * k_lv,
+                                None if linear is None else _norm3(_directional(
+                                    linear, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 3)))
         stepped = np.isfinite(at_step)
         fp = np.where(stepped, at_step, fp)
         good |= okp & stepped & dark
@@ -846,7 +899,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         end_t = te_all + np.sign(te_all) * dist
     lo_sel, hi_sel = good[:n_side], good[n_side:]
     body_pts, body_kind, body_group, body_step = (
-        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref, colour)
+        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref, colour,
+                          linear)
         if settings.body_silhouettes
         else (np.zeros((0, 2)), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0)))
 
@@ -875,7 +929,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # circle projects to, centred near the ring's image. Nearly straight (seen
     # edge-on) the ellipse is ill-defined; its silhouettes then give the ends.
     ellipse = None if sagitta < 0.15 * med else _fit_ellipse(
-        line[even] + (0.5 * (top + bot))[even][:, None] * across)
+        line[even] + (0.5 * (top_l + bot_l))[even][:, None] * across)
     # A slightly curved midline is a short arc of a large, ill-determined
     # ellipse: trust its axis only where it spans about what the blob does.
     if ellipse is not None and not 0.8 * length <= ellipse[2] <= 1.25 * length + 4.0:
