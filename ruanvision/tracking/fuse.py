@@ -124,8 +124,9 @@ _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # (python benchmarks/tracker_accuracy.py --source sim: the sigma at which 68 %
 # of the errors fall within it, position per axis and axis per component), and
 # checked on the independent Mitsuba scenes, which the benchmark also reports.
-_SIGMA_SCALE_POSITION = 1.9
-_SIGMA_SCALE_AXIS = 1.6
+# (Re-measured once the simulator mixed light as a camera does.)
+_SIGMA_SCALE_POSITION = 2.2
+_SIGMA_SCALE_AXIS = 1.5
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
 _DIAG = np.diag_indices(_N_PAR)
