@@ -720,16 +720,10 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     signal = cv2.transform(crop_f,
                            group.chroma_bgr.reshape(1, 3).astype(np.float32))
     origin = np.array([cx0, cy0], dtype=np.float64)
-    # Everything the profiles read: the chroma signal and brightness, sampled
-    # together; and the colour and its gradient, all three channels (from a
-    # smooth Sobel: a bilinear profile's derivative has no sub-pixel peak),
-    # where the silhouettes are. The signal's and brightness's gradients are
-    # the colour gradient's projections (both are linear in the colour), taken
-    # at the samples that need them.
+    # Everything the profiles across the band read: the chroma signal and
+    # brightness, sampled together.
     luma = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY).astype(np.float32)
     field = cv2.merge([signal, luma])
-    colour = (crop_f, cv2.Sobel(crop_f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-              cv2.Sobel(crop_f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
     # Profiles across the band: its top and bottom edges.
     step = settings.profile_step_px
@@ -779,12 +773,10 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # other (their common shift is the band's radius and width, fitted);
     # measured on both benchmark sources, linear light there gave no better
     # positions and worse axes.
-    linear = None
+    crop_l = None
     top_l, bot_l = top, bot
     if not blurred:
         crop_l = _SRGB_TO_LINEAR[crop]
-        linear = (crop_l, cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                  cv2.Sobel(crop_l, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
         prof_l = _sample_grid(cv2.transform(crop_l, group.chroma_bgr.reshape(1, 3).astype(np.float32)), grid)
         top_l = _edge(prof_l, np.maximum(first, 0), +1)[0] * _SAMPLE_PX + s[0]
         bot_l = _edge(prof_l, np.maximum(last, 0), -1)[0] * _SAMPLE_PX + s[0]
@@ -810,6 +802,18 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     level = _sample(crop, beyond).max(axis=1)
     if min(_median(level[: len(few)]), _median(level[len(few):])) < settings.min_value * 255:
         raise _Rejected("band cut off: nothing bright beyond its edges")
+
+    # A band, by its shape: the colour and its gradient, all three channels (from
+    # a smooth Sobel: a bilinear profile's derivative has no sub-pixel peak), and
+    # in a lossless frame the same in linear light, where the silhouettes are.
+    # The chroma signal's and brightness's gradients are the colour gradient's
+    # projections (both are linear in the colour), taken at the samples that
+    # need them.
+    colour = (crop_f, cv2.Sobel(crop_f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+              cv2.Sobel(crop_f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+    linear = None if crop_l is None else (
+        crop_l, cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+        cv2.Sobel(crop_l, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
     # The band's midline (across offset as a function of t), to find its ends.
     tg = t[even] / length
