@@ -274,3 +274,29 @@ def test_scipy_reference_reaches_the_same_fit(sim_rig, monkeypatch):
     assert np.degrees(np.arccos(np.minimum(1.0, np.sum(u0 * u1, axis=1)))).max() < 0.01
     with pytest.raises(ValueError, match="unknown solver"):
         refine_bands(cams, models, edges, start, axes, solver="nope")
+
+
+def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypatch):
+    """Edges exactly on the outline leave no residual to measure an uncertainty by, yet a
+    real edge's run sits off by tenths of a pixel as a whole (shading, JPEG, sRGB): the
+    sigmas keep what a shift of _RUN_SHIFT_PX per run would move the fit by, in
+    proportion to it."""
+    import ruanvision.tracking.fuse as fuse
+
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis = np.array([6.0, -4.0, 95.0]), unit([0.2, -0.1, 1.0])
+    edges = [[synthetic_edges(c, i, centre, axis, 15.0, 3.0) for i, c in enumerate(cams)]]
+
+    def sigmas(shift_px):
+        monkeypatch.setattr(fuse, "_RUN_SHIFT_PX", shift_px)
+        fit = refine_bands(cams, [model()], edges, centre[None] + 0.5, axis[None])[0]
+        assert fit.rms_px < 0.02
+        return np.sqrt(np.diag(fit.position_cov_mm2)), np.sqrt(np.trace(fit.axis_cov))
+
+    none, half, full = sigmas(0.0), sigmas(0.1), sigmas(0.2)
+    # Without the shifts almost nothing is left; with them the sigmas are tenths of a
+    # pixel's worth (about 0.3 mm per pixel here), and they scale with the shift.
+    assert none[0].max() < 0.1 * full[0].min()
+    assert full[0].min() > 0.005 and full[0].max() < 0.1
+    np.testing.assert_allclose(full[0], 2.0 * half[0], rtol=0.05)
+    assert full[1] == pytest.approx(2.0 * half[1], rel=0.05)

@@ -118,15 +118,22 @@ _BEND_SCALE = 0.02
 # A fit has converged when a step moves the band by less: what is left to the
 # minimum is then a few um and hundredths of a degree, which no image can tell.
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
-# What the fit's own covariance misses (a run of edge points shifted as a whole,
-# which the fit follows and its residuals then hide), as a scale on its sigmas:
-# measured on the simulator's benchmark scenes with a real rig's deviations
-# (python benchmarks/tracker_accuracy.py --source sim: the sigma at which 68 %
-# of the errors fall within it, position per axis and axis per component), and
-# checked on the independent Mitsuba scenes, which the benchmark also reports.
-# (Re-measured once the simulator mixed light as a camera does.)
-_SIGMA_SCALE_POSITION = 2.2
-_SIGMA_SCALE_AXIS = 1.5
+# What the fit's own covariance misses, as a scale on its sigmas: measured on
+# the simulator's benchmark scenes with a real rig's deviations (python
+# benchmarks/tracker_accuracy.py --source sim: the sigma at which 68 % of the
+# errors fall within it, position per axis and axis per component, with the
+# runs' shifts below), and checked on the independent Mitsuba scenes, which the
+# benchmark also reports.
+_SIGMA_SCALE_POSITION = 1.45
+_SIGMA_SCALE_AXIS = 1.05
+# How far a run of edge points may sit off the band's outline as a whole (px,
+# 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
+# linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
+# the resolution, and the fit follows such a shift only in part. Measured on
+# the simulator's benchmark scenes: the value whose sigmas, scaled to put 68 %
+# of the errors within 1 sigma, put the most within 2 (0, 0.1, 0.2, 0.3 px:
+# 90.7, 91.5, 92.3, 91.7 %).
+_RUN_SHIFT_PX = 0.2
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
 _DIAG = np.diag_indices(_N_PAR)
@@ -792,14 +799,15 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
     """Per marker: the 1-sigma covariance of its centre (3, 3) mm^2, of its
     unit axis (3, 3) and the variance of its radius, at the solution ``x``.
 
-    Two parts, added: the normal matrix of the Huber-weighted fit (priors
+    Three parts, added: the normal matrix of the Huber-weighted fit (priors
     included) inverted and scaled by the weighted residual variance, inflated
     by what the residuals' correlation between neighbours along each edge
     implies for an AR(1) sequence, (1 + rho) / (1 - rho) (blur and compression
-    blocks run along an edge); and the cluster-robust ("sandwich") covariance
-    with each run of points as a cluster (a whole edge may be off). Then both
-    scaled by constants measured on the benchmark (_SIGMA_SCALE_*), for what
-    no residual shows: an edge pulled as a whole and followed by the fit.
+    blocks run along an edge); the cluster-robust ("sandwich") covariance
+    with each run of points as a cluster (a whole edge may be off); and each
+    run shifted as a whole by _RUN_SHIFT_PX, independently (what the fit
+    follows, so that no residual shows it). Then scaled by constants measured
+    on the benchmark (_SIGMA_SCALE_*).
     """
     r = prob.residuals(x)
     J, _ = prob.local_jacobian(x)
@@ -838,13 +846,18 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         # off as a whole (compression blocks, shading, what the model leaves
         # out), which no per-point variance shows.
         grp = prob.pt_group[sl][kept]
-        sg = Jm[kept] * (wm * rm)[kept][:, None]
+        # And each run shifted as a whole by _RUN_SHIFT_PX (its points' residuals
+        # are their pixel distances times their weights: the shift moves each
+        # by its weight). Both sums per run in one pass.
+        f = (prob.scale[sl] / np.maximum(prob.base_scale[sl], 1e-12))[kept]
+        Jk = Jm[kept]
         uniq, inv = np.unique(grp, return_inverse=True)
-        S = np.zeros((len(uniq), _N_PAR))
-        np.add.at(S, inv, sg)
         nG = len(uniq)
+        sums = np.zeros((nG, 2 * _N_PAR))
+        np.add.at(sums, inv, np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (wm[kept] * f)[:, None]]))
+        S, S_shift = sums[:, :_N_PAR], sums[:, _N_PAR:]
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
-        C = C_iid + C_cr
+        C = C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([_cross(omega[m, 0], u[m]), _cross(omega[m, 1], u[m])])
         out.append((C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2, G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2,
