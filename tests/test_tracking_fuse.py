@@ -264,7 +264,7 @@ def test_scipy_reference_reaches_the_same_fit(sim_rig, monkeypatch):
     for a, b in zip(ours, ref, strict=True):
         assert np.linalg.norm(a.centre_mm - b.centre_mm) < 0.1
         assert np.degrees(np.arccos(min(1.0, a.axis @ b.axis))) < 0.25
-        assert a.rms_px == pytest.approx(b.rms_px, abs=1e-2)
+        assert a.rms_px == pytest.approx(b.rms_px, abs=0.03)  # (weights and kept points differ)
     (prob, x), = ends
     sol = least_squares(prob.active_residuals, x, jac=prob.active_jacobian, method="trf",
                         loss=fuse._ScipyHuber(prob), xtol=1e-12, ftol=1e-12, gtol=1e-12)

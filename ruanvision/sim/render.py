@@ -343,18 +343,24 @@ class CameraRenderer:
         q_ok = ok[: 4 * n_q].reshape(n_q, 4).all(axis=1)
         q_depth = depth[: 4 * n_q].reshape(n_q, 4).mean(axis=1)
         idx = np.flatnonzero(q_ok)
-        q_fix = _to_fixed(_erode_for_opencv(sub[: 4 * n_q].reshape(n_q, 4, 2)[idx]))
-        items = [(q_depth[i], q_fix[k], (*colours[i], 255.0)) for k, i in enumerate(idx)]
+        q_sub = sub[: 4 * n_q].reshape(n_q, 4, 2)[idx]
+        q_eroded, q_thin = _erode_keeping_thin(q_sub)
+        q_fix = _to_fixed(q_eroded)
+        q_area = np.where(q_thin, _area(q_sub), 0.0)
+        items = [(q_depth[i], q_fix[k], (*colours[i], 255.0), float(q_area[k])) for k, i in enumerate(idx)]
         off = 4 * n_q
         for poly, colour in polys:
             sl = slice(off, off + len(poly))
             if ok[sl].all():
                 fixed = _to_fixed(_erode_for_opencv(sub[sl][None]))[0]
-                items.append((float(depth[sl].mean()), fixed, (*colour, 255.0)))
+                items.append((float(depth[sl].mean()), fixed, (*colour, 255.0), 0.0))
             off += len(poly)
         items.sort(key=lambda it: -it[0])
-        for _, fixed_poly, paint in items:
-            cv2.fillConvexPoly(canvas, fixed_poly, paint, cv2.LINE_8, _SHIFT)
+        for _, fixed_poly, paint, thin_area in items:
+            if thin_area > 0.0:
+                _paint_thin(canvas, fixed_poly, paint[:3], thin_area)
+            else:
+                cv2.fillConvexPoly(canvas, fixed_poly, paint, cv2.LINE_8, _SHIFT)
         _close_pinholes(canvas)
         # A pixel sums the light that falls on it: the box filter averages linear
         # light, not the sRGB levels (averaged in sRGB, an edge between a bright
@@ -484,7 +490,47 @@ def _draw_clutter(background: np.ndarray, zone: tuple[F64, float], scene: SceneM
         placed += 1
 
 
+def _area(polys: F64) -> F64:
+    """(N,) areas of polygons (N, V, 2)."""
+    nxt = np.roll(polys, -1, axis=1)
+    return 0.5 * np.abs(np.sum(polys[..., 0] * nxt[..., 1] - nxt[..., 0] * polys[..., 1], axis=1))
+
+
+def _paint_thin(canvas: np.ndarray, fixed_poly: np.ndarray, colour: Sequence[float], area: float) -> None:
+    """Paint a polygon thinner than a pixel of the canvas (a face seen nearly
+    edge-on, the step of a ring's tape) with its coverage: OpenCV fills at
+    least a pixel-wide line, so its pixels take the colour mixed with what is
+    beneath, in linear light, in the proportion of the polygon's area to the
+    pixels filled. Painting it solid would widen it to a whole pixel."""
+    h, w = canvas.shape[:2]
+    x0 = max(0, int(fixed_poly[:, 0].min() >> _SHIFT) - 1)
+    y0 = max(0, int(fixed_poly[:, 1].min() >> _SHIFT) - 1)
+    x1 = min(w, int(fixed_poly[:, 0].max() >> _SHIFT) + 2)
+    y1 = min(h, int(fixed_poly[:, 1].max() >> _SHIFT) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return
+    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(mask, fixed_poly - np.array([x0 << _SHIFT, y0 << _SHIFT], np.int32), 1,
+                       cv2.LINE_8, _SHIFT)
+    sel = mask.astype(bool)
+    n = int(sel.sum())
+    if n == 0:
+        return
+    alpha = min(1.0, area / n)
+    region = canvas[y0:y1, x0:x1]
+    below = _LINEAR_LUT[region[..., :3][sel]]
+    paint = _to_linear(np.asarray(colour, np.float32))
+    mixed = np.round(_to_srgb(alpha * paint + (1.0 - alpha) * below))
+    region[..., :3][sel] = np.clip(mixed, 0, 255).astype(np.uint8)
+    region[..., 3][sel] = 255
+
+
 def _erode_for_opencv(polys: F64) -> F64:
+    """:func:`_erode_keeping_thin`'s polygons."""
+    return _erode_keeping_thin(polys)[0]
+
+
+def _erode_keeping_thin(polys: F64) -> tuple[F64, np.ndarray]:
     """Shrink convex polygons (N, V, 2), in pixels, by what OpenCV's filling adds.
 
     ``cv2.fillConvexPoly`` also draws the outline, rounding it to whole pixels:
@@ -492,7 +538,8 @@ def _erode_for_opencv(polys: F64) -> F64:
     every edge inward by that much makes the fill the set of pixel centres
     inside the true polygon (measured on random quads: 0.03 px of residual
     outward bias instead of 0.5), so that silhouettes and band edges land where
-    the geometry puts them. Polygons too thin to survive are left as they are.
+    the geometry puts them. Polygons too thin to survive are left as they are;
+    which they are (N,) is returned with the polygons.
     """
     v = polys.shape[1]
     nxt_i = (np.arange(v) + 1) % v
@@ -516,7 +563,7 @@ def _erode_for_opencv(polys: F64) -> F64:
     shrunk = np.sum(out[..., 0] * o_nxt[..., 1] - o_nxt[..., 0] * out[..., 1], axis=1)
     keep = (np.sign(shrunk) != np.sign(area)) | (np.abs(shrunk) > np.abs(area))
     out[keep] = polys[keep]
-    return out
+    return out, keep
 
 
 def _to_fixed(polys: F64) -> np.ndarray:
