@@ -120,19 +120,21 @@ _BEND_SCALE = 0.02
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # What the fit's own covariance misses, as a scale on its sigmas: measured on
 # the simulator's benchmark scenes with a real rig's deviations (python
-# benchmarks/tracker_accuracy.py --source sim: the sigma at which 68 % of the
-# errors fall within it, position per axis and axis per component, with the
-# runs' shifts below), and checked on the independent Mitsuba scenes, which the
-# benchmark also reports.
+# benchmarks/tracker_accuracy.py --source sim): the scale at which 95 % of the
+# errors fall within 2 sigma, position per axis and axis per component, with
+# the runs' shifts below (the errors' tails are longer than a normal's: scaled
+# to put 68 % within 1 sigma, only 92 % fell within 2, and a paper's error bars
+# are 2-sigma ones). It then puts 73 % within 1 sigma. Checked on the
+# independent Mitsuba scenes, which the benchmark also reports.
 _SIGMA_SCALE_POSITION = 1.45
-_SIGMA_SCALE_AXIS = 1.05
+_SIGMA_SCALE_AXIS = 0.97
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
 # the resolution, and the fit follows such a shift only in part. Measured on
 # the simulator's benchmark scenes: the value whose sigmas, scaled to put 68 %
-# of the errors within 1 sigma, put the most within 2 (0, 0.1, 0.2, 0.3 px:
-# 90.7, 91.5, 92.3, 91.7 %).
+# of the errors within 1 sigma, put the most within 2 (0, 0.1, 0.2, 0.3, 0.4
+# px: 91.5, 91.7, 92.0, 91.8, 91.5 %).
 _RUN_SHIFT_PX = 0.2
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
