@@ -853,10 +853,11 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         # by its weight). Both sums per run in one pass.
         f = (prob.scale[sl] / np.maximum(prob.base_scale[sl], 1e-12))[kept]
         Jk = Jm[kept]
-        uniq, inv = np.unique(grp, return_inverse=True)
-        nG = len(uniq)
-        sums = np.zeros((nG, 2 * _N_PAR))
-        np.add.at(sums, inv, np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (wm[kept] * f)[:, None]]))
+        inv = grp - (grp.min() if len(grp) else 0)  # the marker's runs, numbered from 0
+        member = np.zeros((int(inv.max()) + 1 if len(inv) else 0, len(inv)))
+        member[inv, np.arange(len(inv))] = 1.0
+        nG = int(np.count_nonzero(member.any(axis=1)))
+        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (wm[kept] * f)[:, None]])
         S, S_shift = sums[:, :_N_PAR], sums[:, _N_PAR:]
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
         C = C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
