@@ -230,3 +230,23 @@ def test_a_camera_looking_away_sees_only_background(sim_rig):
     cams = SimCameras(sim_rig, ideal_render(sim_rig.sim.render), cameras=[away])
     img = cams.render(SimRobot(sim_rig).settled_shape("0/0"))["away"]
     assert img.std() < 10 and img.max() < 120
+
+
+def test_a_face_thinner_than_a_pixel_adds_its_area_of_light_not_a_pixels():
+    """A ring's tape step seen nearly edge-on is a sliver a few tenths of a canvas pixel
+    wide. OpenCV fills at least a pixel-wide line; painted solid it would be a whole pixel
+    wide. Painted with its coverage, the light it adds is its area's, whatever its width."""
+    from ruanvision.sim.render import _SHIFT, _erode_keeping_thin, _paint_thin, _to_fixed
+
+    for width in (0.1, 0.3, 0.6):
+        quad = np.array([[[5.3, 10.0], [45.7, 10.0 + 0.0], [45.7, 10.0 + width], [5.3, 10.0 + width]]])
+        quad[0, :, 1] += np.array([0.0, 0.4, 0.4, 0.0])  # a little slanted across the rows
+        eroded, thin = _erode_keeping_thin(quad)
+        assert thin[0]  # too thin for the erosion that compensates OpenCV's outline
+        canvas = np.zeros((30, 60, 4), np.uint8)
+        _paint_thin(canvas, _to_fixed(eroded)[0], (255.0, 255.0, 255.0), float(40.4 * width))
+        light = _linear(canvas[..., :3]).sum(axis=2) / 3.0  # white on black: coverage
+        assert light.sum() == pytest.approx(40.4 * width, rel=0.05), width
+        solid = np.zeros((30, 60, 4), np.uint8)
+        cv2.fillConvexPoly(solid, _to_fixed(eroded)[0], (255, 255, 255, 255), cv2.LINE_8, _SHIFT)
+        assert (solid[..., 0] > 0).sum() > 1.5 * 40.4 * width  # what solid painting would add
