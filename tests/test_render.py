@@ -236,12 +236,12 @@ def test_a_face_thinner_than_a_pixel_adds_its_area_of_light_not_a_pixels():
     """A ring's tape step seen nearly edge-on is a sliver a few tenths of a canvas pixel
     wide. OpenCV fills at least a pixel-wide line; painted solid it would be a whole pixel
     wide. Painted with its coverage, the light it adds is its area's, whatever its width."""
-    from ruanvision.sim.render import _SHIFT, _erode_keeping_thin, _paint_thin, _to_fixed
+    from ruanvision.sim.render import _SHIFT, _erode_for_opencv, _paint_thin, _to_fixed
 
     for width in (0.1, 0.3, 0.6):
         quad = np.array([[[5.3, 10.0], [45.7, 10.0 + 0.0], [45.7, 10.0 + width], [5.3, 10.0 + width]]])
         quad[0, :, 1] += np.array([0.0, 0.4, 0.4, 0.0])  # a little slanted across the rows
-        eroded, thin = _erode_keeping_thin(quad)
+        eroded, thin = _erode_for_opencv(quad)
         assert thin[0]  # too thin for the erosion that compensates OpenCV's outline
         canvas = np.zeros((30, 60, 4), np.uint8)
         _paint_thin(canvas, _to_fixed(eroded)[0], (255.0, 255.0, 255.0), float(40.4 * width))

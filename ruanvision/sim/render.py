@@ -343,17 +343,14 @@ class CameraRenderer:
         q_ok = ok[: 4 * n_q].reshape(n_q, 4).all(axis=1)
         q_depth = depth[: 4 * n_q].reshape(n_q, 4).mean(axis=1)
         idx = np.flatnonzero(q_ok)
-        q_sub = sub[: 4 * n_q].reshape(n_q, 4, 2)[idx]
-        q_eroded, q_thin = _erode_keeping_thin(q_sub)
-        q_fix = _to_fixed(q_eroded)
-        q_area = np.where(q_thin, _area(q_sub), 0.0)
+        q_fix, q_area = _for_canvas(sub[: 4 * n_q].reshape(n_q, 4, 2)[idx])
         items = [(q_depth[i], q_fix[k], (*colours[i], 255.0), float(q_area[k])) for k, i in enumerate(idx)]
         off = 4 * n_q
         for poly, colour in polys:
             sl = slice(off, off + len(poly))
             if ok[sl].all():
-                fixed = _to_fixed(_erode_for_opencv(sub[sl][None]))[0]
-                items.append((float(depth[sl].mean()), fixed, (*colour, 255.0), 0.0))
+                fixed, area = _for_canvas(sub[sl][None])
+                items.append((float(depth[sl].mean()), fixed[0], (*colour, 255.0), float(area[0])))
             off += len(poly)
         items.sort(key=lambda it: -it[0])
         for _, fixed_poly, paint, thin_area in items:
@@ -525,12 +522,16 @@ def _paint_thin(canvas: np.ndarray, fixed_poly: np.ndarray, colour: Sequence[flo
     region[..., 3][sel] = 255
 
 
-def _erode_for_opencv(polys: F64) -> F64:
-    """:func:`_erode_keeping_thin`'s polygons."""
-    return _erode_keeping_thin(polys)[0]
+def _for_canvas(polys: F64) -> tuple[np.ndarray, F64]:
+    """Polygons (N, V, 2) in canvas pixels -> their vertices for
+    ``cv2.fillConvexPoly`` (fixed point, eroded: :func:`_erode_for_opencv`) and
+    (N,) the area of each one too thin to erode, which :func:`_paint_thin`
+    paints (0 for the others, filled solid)."""
+    eroded, thin = _erode_for_opencv(polys)
+    return _to_fixed(eroded), np.where(thin, _area(polys), 0.0)
 
 
-def _erode_keeping_thin(polys: F64) -> tuple[F64, np.ndarray]:
+def _erode_for_opencv(polys: F64) -> tuple[F64, np.ndarray]:
     """Shrink convex polygons (N, V, 2), in pixels, by what OpenCV's filling adds.
 
     ``cv2.fillConvexPoly`` also draws the outline, rounding it to whole pixels:
