@@ -311,6 +311,13 @@ def _sample_grid(image: np.ndarray, grid: tuple[F64, F64, F64, tuple[int, int]])
     return out.astype(np.float64)
 
 
+def _with_gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A float32 image and its x and y derivatives (smooth 3x3 Sobel, per pixel:
+    a bilinear profile's derivative has no sub-pixel peak)."""
+    return (image, cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+            cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+
+
 def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """np.clip without its Python-level checks (the same values)."""
     return np.minimum(np.maximum(x, lo), hi)
@@ -717,8 +724,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     cy1 = int(min(h_img, math.ceil(centre0[1] + ext[1]) + 1))
     crop = image[cy0:cy1, cx0:cx1]
     crop_f = crop.astype(np.float32)
-    signal = cv2.transform(crop_f,
-                           group.chroma_bgr.reshape(1, 3).astype(np.float32))
+    chroma_m = group.chroma_bgr.reshape(1, 3).astype(np.float32)
+    signal = cv2.transform(crop_f, chroma_m)
     origin = np.array([cx0, cy0], dtype=np.float64)
     # Everything the profiles across the band read: the chroma signal and
     # brightness, sampled together.
@@ -777,7 +784,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     top_l, bot_l = top, bot
     if not blurred:
         crop_l = _SRGB_TO_LINEAR[crop]
-        prof_l = _sample_grid(cv2.transform(crop_l, group.chroma_bgr.reshape(1, 3).astype(np.float32)), grid)
+        prof_l = _sample_grid(cv2.transform(crop_l, chroma_m), grid)
         top_l = _edge(prof_l, np.maximum(first, 0), +1)[0] * _SAMPLE_PX + s[0]
         bot_l = _edge(prof_l, np.maximum(last, 0), -1)[0] * _SAMPLE_PX + s[0]
         # (NaN compares False: the levels' crossing stays.)
@@ -803,17 +810,13 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     if min(_median(level[: len(few)]), _median(level[len(few):])) < settings.min_value * 255:
         raise _Rejected("band cut off: nothing bright beyond its edges")
 
-    # A band, by its shape: the colour and its gradient, all three channels (from
-    # a smooth Sobel: a bilinear profile's derivative has no sub-pixel peak), and
+    # A band, by its shape: the colour and its gradient, all three channels, and
     # in a lossless frame the same in linear light, where the silhouettes are.
     # The chroma signal's and brightness's gradients are the colour gradient's
     # projections (both are linear in the colour), taken at the samples that
     # need them.
-    colour = (crop_f, cv2.Sobel(crop_f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-              cv2.Sobel(crop_f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
-    linear = None if crop_l is None else (
-        crop_l, cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-        cv2.Sobel(crop_l, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+    colour = _with_gradients(crop_f)
+    linear = None if crop_l is None else _with_gradients(crop_l)
 
     # The band's midline (across offset as a function of t), to find its ends.
     tg = t[even] / length
