@@ -889,12 +889,14 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
     independent). A marker has converged when a step moves its centre, width
     and radii by under 10 um and its axis by under 2e-4 rad (0.011 degrees: the
     fit is then within a few um and hundredths of a degree of its minimum, far
-    below what the images can tell), or the cost stops falling."""
+    below what the images can tell), or when its steps shrink fast enough that
+    what is left of them is that small, or the cost stops falling."""
     M = prob.M
     x = x0.copy()
     lam = np.full(M, 1e-3)
     prior_w = 1.0 / _BEND_SCALE
     done = np.zeros(M, dtype=bool)
+    last_step = np.full(M, np.inf)  # the last accepted step's size, in _STEP_MM/_STEP_RAD units
 
     def costs(r: F64, xv: F64) -> F64:
         a = np.abs(r)
@@ -948,8 +950,15 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         # Accepted markers take their step; the others keep theirs (their
         # residuals do not depend on another marker's parameters).
         x_new = np.where(np.repeat(better, _N_PAR), x_try, x)
-        small = ((np.abs(step[:, [0, 1, 2, 5, _R, _RB]]).max(axis=1) < _STEP_MM)
-                 & (np.abs(step[:, 3:5]).max(axis=1) < _STEP_RAD))
+        size = np.maximum(np.abs(step[:, [0, 1, 2, 5, _R, _RB]]).max(axis=1) / _STEP_MM,
+                          np.abs(step[:, 3:5]).max(axis=1) / _STEP_RAD)
+        # Two accepted steps in a row shrinking by a ratio q < 1/2 leave about
+        # size q / (1 - q) to go (a geometric series): when that is under the
+        # thresholds the fit is as near its minimum as a small step would
+        # leave it, one Jacobian sooner.
+        q = size / last_step  # 0 when the last step was not accepted: hence isfinite
+        small = (size < 1.0) | (better & np.isfinite(last_step) & (q < 0.5) & (size * q < 1.0 - q))
+        last_step = np.where(better, size, np.inf)
         flat = better & (cost - cost_try <= 1e-7 * np.maximum(cost, 1e-12))
         lam = np.where(better, lam / 3.0, lam * 5.0)
         # A small step ends a marker's fit whether or not it lowered the cost
@@ -972,6 +981,7 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
                 cost = costs(r, x)
                 done[:] = False
                 lam[:] = 1e-3
+                last_step[:] = np.inf
                 continue
             if rejections >= 2:
                 break
@@ -985,6 +995,7 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
             cost = costs(r, x)
             done[:] = False
             lam[:] = 1e-3
+            last_step[:] = np.inf
     ok = [bool(lam[m] <= 1e8) for m in range(M)]
     msg = ["converged" if ok[m] else "no step lowers the misfit" for m in range(M)]
     if not done.all():
