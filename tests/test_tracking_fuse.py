@@ -300,3 +300,34 @@ def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypa
     assert full[0].min() > 0.005 and full[0].max() < 0.1
     np.testing.assert_allclose(full[0], 2.0 * half[0], rtol=0.05)
     assert full[1] == pytest.approx(2.0 * half[1], rel=0.05)
+
+
+def test_a_points_residual_depends_on_the_fit_alone_not_on_where_it_was_measured_before():
+    """Each evaluation starts every point's search for its nearest point on its
+    curve where the last one ended. After a fit's long steps (a radius 1 mm off
+    its prior, trial steps every way) that start may be far, or on the wrong
+    side of an arc seen nearly edge-on; such points are searched for again, so
+    that the residuals at a set of parameters are those a fresh evaluation gives
+    (a point once stuck on an arc's far end read 100 px off, and its band misfit)."""
+    import ruanvision.tracking.fuse as fuse
+
+    rng = np.random.default_rng(3)
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    worst = 0.0
+    for _ in range(60):
+        t, a = np.radians(rng.uniform(0, 50)), rng.uniform(-np.pi, np.pi)
+        axis = np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+        centre = np.array([6.0, -4.0, 95.0])
+        edges = [[synthetic_edges(c, i, centre, axis, 16.2, 3.0) for i, c in enumerate(cams)]]
+        prob = fuse._Problem(cams, [model()], edges, axis[None])
+        truth = np.zeros(fuse._N_PAR)
+        truth[:3], truth[5], truth[8:10] = centre, 3.0, (16.2, 16.0)
+        start = truth.copy()
+        start[8:10] -= 1.0
+        for k in range(6):  # from the start toward the truth, with trial steps every way
+            jump = np.concatenate([rng.normal(0, 0.5, 3), rng.normal(0, 0.02, 2), rng.normal(0, 0.1, 1),
+                                   [0.0, 0.0], rng.normal(0, 0.5, 2)])
+            prob.residuals(start + k / 5 * (truth - start) + jump)
+        fresh = fuse._Problem(cams, [model()], edges, axis[None]).residuals(truth)
+        worst = max(worst, float(np.abs(prob.residuals(truth) - fresh).max()))
+    assert worst < 0.01

@@ -239,3 +239,27 @@ def test_near_readings_of_one_band_keep_the_best_fit_widened_and_far_ones_are_am
     alternative = dataclasses.replace(first, centre_mm=first.centre_mm + np.array([3.0, 0.0, 0.0]))
     fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
     assert fit is None and verdict.startswith("ambiguous")
+
+
+def test_a_body_two_millimetres_wider_than_the_rig_says_still_gives_every_ring(sim_rig):
+    """The band's radius is measured: a cast body 2 mm over its diameter_mm (the radius
+    1 mm over the prior) and realistic frames (JPEG, blur, clutter) still give every
+    ring, its radius and its place. The fit starts 1 mm off in radius and takes long
+    steps, where a solver that measured its residuals from stale nearest points, or let
+    a marker done early climb its damping while the other fitted on, lost 3 of 40."""
+    from ruanvision.sim.scenes import perturb_cameras, random_deviations, random_render, random_shape
+
+    rng = np.random.default_rng([1, 1280])
+    thickness = sim_rig.tracker.ring_thickness_mm
+    errors, radius_errors = [], []
+    for _ in range(20):
+        rig = perturb_cameras(sim_rig, rng)
+        render = random_deviations(random_render(rig.sim.render, rng), rng)
+        render = dataclasses.replace(render, ring_proud_mm=thickness, body_diameter_offset_mm=2.0)
+        scene = make_scene(rig, random_shape(rig, rng, 50.0), render, seed=int(rng.integers(0, 2**31 - 1)))
+        for i, m in enumerate(Tracker(rig).track(scene.images).markers):
+            assert m.found, m.reason
+            errors.append(np.linalg.norm(m.position_mm - scene.positions_mm[i]))
+            radius_errors.append(m.radius_mm - scene.radii_mm[i])
+    assert np.sqrt(np.mean(np.square(errors))) < 0.2 and max(errors) < 0.5
+    assert np.sqrt(np.mean(np.square(radius_errors))) < 0.2

@@ -113,6 +113,13 @@ _PRIOR_PX = 0.15
 _HELD_SIGMA_MM = 1e-4
 _GRID = 13  # samples of each arc for the closest-point search
 _NEWTON = 2  # Gauss-Newton steps from the nearest grid sample
+# A point whose nearest point on its curve moved further (px) since the last
+# evaluation is measured from there: the tangent's distance is right to second
+# order only near it.
+_TAU_PX = 0.5
+# Or further along an arc than this (rad): where an arc seen nearly edge-on
+# folds back, its image barely moves while its tangent turns.
+_TAU_RAD = 0.05
 # Weak prior on the local bend (1/mm): a bend of this size costs one pixel^2.
 _BEND_SCALE = 0.02
 # A fit has converged when a step moves the band by less: what is left to the
@@ -330,6 +337,7 @@ class _Problem:
         self.pair_pt = rows.astype(np.int64)
         self.pair_cur = cand[rows, cols]
         self.pair_tau = np.zeros(len(rows))
+        self._tau_entry = self.pair_tau
         self._slot = (rows, cols)
         self._pair_of = np.zeros(cand.shape, dtype=np.int64)
         self._pair_of[rows, cols] = np.arange(len(rows))
@@ -341,6 +349,8 @@ class _Problem:
         self._cur_R, self._cur_t = self.R[self.cur_v], self.t[self.cur_v]
         self._cur_arc = self.cur_type == _ARC
         self._pair_q = self.q[self.pair_pt]
+        self._pair_px = self.base_scale[self.pair_pt]
+        self._pair_m = self.pt_m[self.pair_pt]
         self._pair_arc = self._cur_arc[self.pair_cur]
         self._pair_arcf = self._pair_arc.astype(np.float64)
         self._pair_linf = 1.0 - self._pair_arcf
@@ -479,8 +489,10 @@ class _Problem:
         m = X[:, :2] / z
         return X, m, (dX[:, :2] - m * dX[:, 2:3]) / z
 
-    def _grid_start(self, cur: dict[str, F64], ci: np.ndarray, q: F64) -> F64:
-        """Starting curve parameters: the nearest of a few samples of each arc."""
+    def _grid_start(self, cur: dict[str, F64], ci: np.ndarray, q: F64, pairs: np.ndarray | None = None
+                    ) -> F64:
+        """Starting curve parameters: the nearest of a few samples of each arc
+        (for the pairs ``pairs`` of ``ci`` and ``q``, or all)."""
         g = np.linspace(-1.0, 1.0, _GRID)
         tg = cur["beta"][:, None] * g[None, :]  # (K, G), per curve
         pts = cur["A"][:, None] + (np.cos(tg)[..., None] * cur["B"][:, None]
@@ -488,7 +500,8 @@ class _Problem:
         img = pts[..., :2] / pts[..., 2:3]
         diff = img[ci] - q[:, None]
         best = np.argmin(np.einsum("ngd,ngd->ng", diff, diff), axis=1)
-        return np.where(self._pair_arc, tg[ci, best], 0.0)
+        arc = self._pair_arc if pairs is None else self._pair_arc[pairs]
+        return np.where(arc, tg[ci, best], 0.0)
 
     def _closest(self, g: dict[str, F64], q: F64, tau: F64, steps: int
                  ) -> tuple[F64, F64, F64, F64]:
@@ -539,6 +552,7 @@ class _Problem:
         ci = self.pair_cur
         q = self._pair_q
         g = self._gather(cur, ci)
+        self._tau_entry = self.pair_tau
         if not self._tau_ready:
             tau, X, m, dm = self._closest(g, q, self._grid_start(cur, ci, q), _NEWTON)
         else:
@@ -546,9 +560,36 @@ class _Problem:
             # is right to second order, and one Newton step readies the next call.
             tau = self.pair_tau
             X, m, dm = self._at(g, tau)
-        self.pair_tau = np.clip(
-            tau - _dot(m - q, dm) / np.maximum(_dot(dm, dm), 1e-30),
-            -g["bmax"], g["bmax"])
+        dm2 = _dot(dm, dm)
+        nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
+        if self._tau_ready:
+            # Far from last call's nearest points (a long step, or back from a
+            # trial one) the tangent's distance is not right: it would make a
+            # good step look bad. There the point moves along its curve first.
+            for _ in range(_NEWTON):
+                far = np.abs(nxt - tau) * np.sqrt(dm2) * self._pair_px > _TAU_PX
+                if not far.any():
+                    break
+                tau = np.where(far, nxt, tau)
+                X, m, dm = self._at(g, tau)
+                dm2 = _dot(dm, dm)
+                nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
+            # Still far, or held at its arc's end (the nearest point may be on the
+            # arc's far side: an arc seen nearly edge-on folds back), a point is
+            # searched for again from the arc's samples, as at the start.
+            moved = np.abs(nxt - tau)
+            lost = np.flatnonzero((moved * np.sqrt(dm2) * self._pair_px > _TAU_PX)
+                                  | (self._pair_arc & ((np.abs(tau) >= g["bmax"]) | (moved > _TAU_RAD))))
+            if len(lost):
+                sub = {k: v[lost] for k, v in g.items()}
+                ql = q[lost]
+                tl, Xl, ml, dml = self._closest(sub, ql, self._grid_start(cur, ci[lost], ql, lost), _NEWTON)
+                tau = tau.copy()
+                tau[lost], X[lost], m[lost], dm[lost] = tl, Xl, ml, dml
+                nxt = nxt.copy()
+                nxt[lost] = np.clip(tl - _dot(ml - ql, dml) / np.maximum(_dot(dml, dml), 1e-30),
+                                    -sub["bmax"], sub["bmax"])
+        self.pair_tau = nxt
         self._tau_ready = True
         d, nrm = self._signed(cur, ci, X, m, dm, q)
         # The least inward distance of each point over its candidate boundaries.
@@ -560,6 +601,12 @@ class _Problem:
         chosen = self._pair_of[rows, best]
         self._chosen = (ci[chosen], X[chosen], nrm[chosen], cur)
         self._cache_x, self._dmin = key, dmin
+
+    def restore_tau(self, markers: np.ndarray) -> None:
+        """After a trial evaluation, the points of ``markers`` (M,) bool take back
+        the nearest points on their curves that they had before it."""
+        back = markers[self._pair_m]
+        self.pair_tau = np.where(back, self._tau_entry, self.pair_tau)
 
     def prior(self, x: F64) -> F64:
         """(4M,) the priors' residuals: per marker the bend's two, then the radii's."""
@@ -960,15 +1007,22 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
         small = (size < 1.0) | (better & np.isfinite(last_step) & (q < 0.5) & (size * q < 1.0 - q))
         last_step = np.where(better, size, np.inf)
         flat = better & (cost - cost_try <= 1e-7 * np.maximum(cost, 1e-12))
-        lam = np.where(better, lam / 3.0, lam * 5.0)
+        # (A marker already done keeps its damping: it would otherwise climb
+        # while the others go on, and read as no step lowering its misfit.)
+        lam = np.where(done, lam, np.where(better, lam / 3.0, lam * 5.0))
         # A small step ends a marker's fit whether or not it lowered the cost
         # (near the minimum the cost is flat to rounding).
         done |= small | flat | (lam > 1e8)
         if better.all():  # x_new is x_try: its residuals and costs are known
             r, cost = r_try, cost_try
         else:
-            r = prob.residuals(x_new)
-            cost = costs(r, x_new)
+            # The markers that did not take their step keep their residuals and
+            # costs, and the nearest points on their curves, from before the
+            # trial: measured again from the trial's, a point may settle on
+            # another local nearest point and its marker's cost jump.
+            r = np.where(better[prob.pt_m], r_try, r)
+            cost = np.where(better, cost_try, cost)
+            prob.restore_tau(~better)
         x = x_new
         if done.all():
             # Converged: weigh the runs of points by their scatter, once; then
