@@ -3,6 +3,7 @@
     python benchmarks/tracker_accuracy.py [--source sim,mitsuba] [--preset realistic|ideal]
         [--scenes 30] [--seed 1] [--rig RIG] [--sizes 1280x720,1920x1080] [--max-tilt 50]
         [--mitsuba-scenes 12] [--mitsuba-cache DIR] [--spp 16] [--worst 5]
+    python benchmarks/tracker_accuracy.py --radius-sweep=-1,-0.5,0,0.5,1 [--source sim] [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -33,6 +34,15 @@ radius error, and, for the simulator, the paper's plain method for comparison.
 Targets (each source): every ring two cameras see is found, none found is more
 than 1 mm off, position RMS <= 0.10 mm, axis RMS <= 0.25 deg, 60-75 % of the
 errors within 1 sigma and 93-98 % within 2 sigma.
+
+``--radius-sweep`` measures instead how the error grows with a band radius the rig
+does not know (the tracker measures it; its prior is the rig's diameter_mm / 2 plus
+[tracker] ring_thickness_mm): the same realistic scenes with the rings exactly
+ring_thickness_mm proud and the body's diameter off by twice each offset. Target: the
+position error grows by at most 0.1 mm per mm of radius error, up to 1 mm either
+way, and every ring is still found. (The tracker refuses a fitted radius more than
+[tracker] diameter_tolerance_mm + 0.25 mm off the rig's, and one cut out of clutter
+of its colour more than a little off: at 1 mm some rings are reported not found.)
 """
 
 from __future__ import annotations
@@ -122,7 +132,10 @@ def seen_by(rig: Rig, position_mm: np.ndarray, axis: np.ndarray, radius_mm: floa
 # -- sources ---------------------------------------------------------------------------
 
 def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_tilt: float,
-               realistic: bool) -> Iterator[BenchScene]:
+               realistic: bool, radius_off_mm: float | None = None) -> Iterator[BenchScene]:
+    """``radius_off_mm``: the rings stand exactly the rig's ring_thickness_mm proud and
+    the body is off its diameter_mm by twice this, so that every band's radius is this
+    far off the tracker's prior; the scenes are otherwise those without it."""
     models = marker_models(base)
     for size in sizes:
         rng = np.random.default_rng([seed, size[0]])
@@ -131,6 +144,9 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
             rig = perturb_cameras(rig0, rng)
             render = random_render(rig.sim.render, rng)
             render = random_deviations(render, rng) if realistic else ideal_render(render)
+            if radius_off_mm is not None:
+                render = dataclasses.replace(render, ring_proud_mm=base.tracker.ring_thickness_mm,
+                                             body_diameter_offset_mm=2.0 * radius_off_mm)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
@@ -141,13 +157,22 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
 
 
 def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: int, preset: str,
-                   cache: Path, spp: int) -> Iterator[BenchScene]:
+                   cache: Path, spp: int, radius_off_mm: float | None = None,
+                   ring_thickness_mm: float = 0.0) -> Iterator[BenchScene]:
+    """``radius_off_mm``: as for :func:`sim_scenes` (the rings ``ring_thickness_mm``
+    proud, the body's diameter off by twice this; the realistic preset otherwise)."""
     sys.path.insert(0, str(HERE))
     import mitsuba_scenes as ms
 
     for size in sizes:
-        where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{preset}-seed{seed}-spp{spp}"
-        out = ms.render_benchmark(rig_path, where, n, seed, size, preset=preset, spp=spp,
+        if radius_off_mm is None:
+            where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{preset}-seed{seed}-spp{spp}"
+            overrides: list[str] = []
+        else:
+            where = cache / (f"{rig_path.stem}-{size[0]}x{size[1]}-radius{radius_off_mm:+.1f}"
+                             f"-seed{seed}-spp{spp}")
+            overrides = [f"proud_mm={ring_thickness_mm:g}", f"diameter_error_mm={2.0 * radius_off_mm:g}"]
+        out = ms.render_benchmark(rig_path, where, n, seed, size, preset=preset, spp=spp, overrides=overrides,
                                   log=lambda line: print(f"  mitsuba {line}", flush=True))
         for k, folder in enumerate(out):
             yield read_scene_folder("mitsuba", f"{size[0]}x{size[1]} scene {k}", Path(folder))
@@ -228,6 +253,68 @@ def report(label: str, sel: list[dict], plain: bool) -> dict:
             "wrong": len(wrong), "cov1": cov1, "cov2": cov2, "n": len(found)}
 
 
+def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], sources: list[str],
+                 offsets: list[float]) -> bool:
+    """The issue's target for a radius the rig does not know: the position error grows
+    by at most 0.1 mm per mm of the radius's error, up to 1 mm either way. The same
+    scenes (realistic, the rings exactly the rig's ring_thickness_mm proud) with the
+    body's diameter off by twice each offset; per offset the rings found, the position
+    RMS and its growth over the offset's size from offset 0."""
+    thickness = base.tracker.ring_thickness_mm
+    print(f"{base.name}: radius sweep {', '.join(f'{d:+g}' for d in offsets)} mm (body diameter off by twice "
+          f"that, rings {thickness:g} mm proud: the rig's ring_thickness_mm); sources {', '.join(sources)}; "
+          f"sizes {', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
+    ok = True
+    t0 = time.perf_counter()
+    for source in sources:
+        if source == "mitsuba":
+            try:
+                import mitsuba  # noqa: F401
+            except ImportError:
+                print("\nmitsuba: not installed (pip install mitsuba): source skipped")
+                ok = False
+                continue
+        print(f"\n{source}:")
+        rms0 = math.nan
+        growth = []
+        all_found = True
+        lines: dict[float, list[str]] = {}
+        for d in [0.0, *(d for d in offsets if d != 0.0)]:  # offset 0 first: the growth's base
+            if source == "sim":
+                scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True, radius_off_mm=d)
+            else:
+                scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
+                                        "realistic", args.mitsuba_cache, args.spp, radius_off_mm=d,
+                                        ring_thickness_mm=thickness)
+            rows = [r for scene in scenes for r in measure(scene, plain=False)]
+            vis = [r for r in rows if r["visible"]]
+            found = [r for r in vis if r["found"]]
+            wrong = [r for r in rows if r["found"] and r["pos"] > 1.0]
+            pos = rms([r["pos"] for r in found])
+            if d == 0.0:
+                rms0 = pos
+            all_found &= len(found) == len(vis) and not wrong
+            text = (f"  radius {d:+5.2f} mm: {len(found):3d} of {len(vis):3d} rings found, "
+                    f"{len(wrong)} wrong | "
+                    f"position RMS {pos:.3f} max {max((r['pos'] for r in found), default=math.nan):.3f} mm | "
+                    f"radius error RMS {rms([r['radius'] for r in found]):.3f} mm")
+            if d != 0.0 and math.isfinite(rms0):
+                growth.append((pos - rms0) / abs(d))
+                text += f" | growth {growth[-1]:+.3f} mm per mm"
+            lines[d] = [text] + [f"    missed: {r['label']} {r['marker']}: {r['reason']}"
+                                 for r in vis if not r["found"]]
+        for d in offsets:
+            print("\n".join(lines[d]), flush=True)
+        worst = max(growth, default=math.nan)
+        met = bool(growth) and worst <= 0.10
+        print(f"  {source}: position error grows by at most {worst:+.3f} mm per mm of radius error "
+              f"(target <= 0.10): {'met' if met else 'NOT met'}; every ring found, none wrong: "
+              f"{'yes' if all_found else 'no'}")
+        ok &= met and all_found
+    print(f"\nradius sweep targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
+    return ok
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -245,6 +332,10 @@ def main() -> None:
                     help="where Mitsuba scenes are rendered once and kept")
     ap.add_argument("--spp", type=int, default=12, help="Mitsuba samples per pixel")
     ap.add_argument("--worst", type=int, default=5, help="list the N worst markers per source")
+    ap.add_argument("--radius-sweep", default=None, metavar="MM,MM,...",
+                    help="instead: the same scenes with every band's radius this far off the rig's "
+                         "(e.g. --radius-sweep=-1,-0.5,0,0.5,1; 0 is added): how the position error "
+                         "grows with it")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     base = resolve_rig(args.rig)
@@ -254,6 +345,12 @@ def main() -> None:
     if unknown:
         ap.error(f"--source: unknown source {sorted(unknown)[0]!r} (sim, mitsuba)")
     realistic = args.preset == "realistic"
+    if args.radius_sweep is not None:
+        try:
+            offsets = sorted({0.0, *(float(v) for v in args.radius_sweep.split(",") if v.strip())})
+        except ValueError:
+            ap.error(f"--radius-sweep: expected millimetres separated by commas, got {args.radius_sweep!r}")
+        sys.exit(0 if radius_sweep(args, base, sizes, sources, offsets) else 1)
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
     verdicts = []

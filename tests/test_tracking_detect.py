@@ -222,13 +222,10 @@ def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):
     assert regions is not None and set(regions) == {0, 1}
 
 
-def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body(sim_rig, scene, setup):
-    """Clutter of seg2's colour touching both ends of its band, on a grey-green backdrop as
-    unsaturated as the body but darker (a lab's cloth): the band and the clutter are one
-    blob, the pale-body mask takes the backdrop for body, and only the brighter body cuts
-    the band out. The tracker then finds seg2 where it is, from a band marked as cut out."""
-    cams, _ = setup
-    side = cams[1]
+def _seg2_merged_with_clutter(sim_rig, scene, side):
+    """The scene's images with clutter of seg2's colour touching both ends of its band
+    in the ``side`` view, on a grey-green backdrop as unsaturated as the body but darker
+    (a lab's cloth); and seg2's band as the clean frame gives it."""
     clean = Tracker(sim_rig).track(scene.images)
     band = next(d for d in clean.detections[side.name] if d.marker == "seg2")
     image = scene.images[side.name].copy()
@@ -248,7 +245,17 @@ def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body
                                        a + w * across]).astype(np.int32)], colour.tolist())
     behind = cv2.inRange(image, (85, 100, 80), (85, 100, 80)) > 0
     image[behind] = layer[behind]
-    images = {**scene.images, side.name: image}
+    return {**scene.images, side.name: image}, band
+
+
+def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body(sim_rig, scene, setup):
+    """Clutter of seg2's colour touching both ends of its band, on a grey-green backdrop as
+    unsaturated as the body but darker (a lab's cloth): the band and the clutter are one
+    blob, the pale-body mask takes the backdrop for body, and only the brighter body cuts
+    the band out. The tracker then finds seg2 where it is, from a band marked as cut out."""
+    cams, _ = setup
+    side = cams[1]
+    images, band = _seg2_merged_with_clutter(sim_rig, scene, side)
     result = Tracker(sim_rig).track(images)
     for i, m in enumerate(result.markers):
         assert m.found, (m.name, m.reason)
@@ -256,6 +263,23 @@ def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body
     cut = next(d for d in result.detections[side.name] if d.marker == "seg2")
     assert cut.cut_out
     assert 0.7 * band.length_px < cut.length_px < 1.1 * band.length_px
+
+
+def test_a_band_cut_out_of_clutter_is_trusted_at_the_other_rings_radius_when_the_rigs_is_off(
+        sim_rig, scene, setup):
+    """A band cut out of clutter has no silhouettes of its own, so it is trusted only at
+    about the radius it should have. With the rig's ring_thickness_mm 0.8 mm too thick
+    (the rig's radius off), that is the other rings' measured radius: seg2 is found
+    where it is (it was refused: 0.8 mm off the rig's radius)."""
+    cams, _ = setup
+    images, _ = _seg2_merged_with_clutter(sim_rig, scene, cams[1])
+    off = dataclasses.replace(sim_rig, tracker=dataclasses.replace(
+        sim_rig.tracker, ring_thickness_mm=sim_rig.tracker.ring_thickness_mm + 0.8))
+    result = Tracker(off).track(images)
+    for i, m in enumerate(result.markers):
+        assert m.found, (m.name, m.reason)
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
+    assert next(d for d in result.detections[cams[1].name] if d.marker == "seg2").cut_out
 
 
 def test_the_blob_centroid_is_where_tilt_biases_it(sim_rig, scene, setup):

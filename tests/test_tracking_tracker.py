@@ -263,3 +263,44 @@ def test_a_body_two_millimetres_wider_than_the_rig_says_still_gives_every_ring(s
             radius_errors.append(m.radius_mm - scene.radii_mm[i])
     assert np.sqrt(np.mean(np.square(errors))) < 0.2 and max(errors) < 0.5
     assert np.sqrt(np.mean(np.square(radius_errors))) < 0.2
+
+
+def test_a_band_whose_radius_disagrees_with_the_others_is_fitted_again_with_theirs(scenes, monkeypatch):
+    """The markers share one body and one tape. A band fitted to a radius 1.5 mm off
+    the other markers' (a local minimum: beside a proud disc, clutter behind, its place
+    1.7 mm off at a good RMS) is fitted again with the others' radii held, and that
+    fit is kept where it fits as well; a fit the images say is worse is not taken."""
+    import ruanvision.tracking.tracker as tracker_mod
+
+    scene = scenes[0]
+    truth = {m.name: p for m, p in zip(scene.rig.markers, scene.positions_mm, strict=True)}
+    honest = Tracker(scene.rig).track(scene.images)
+    real = tracker_mod.refine_bands
+    calls = []
+
+    def spoil_first(cameras, models, edges, *args, **kwargs):
+        fits = real(cameras, models, edges, *args, **kwargs)
+        calls.append(([m.name for m in models], kwargs.get("held_radii_mm")))
+        if len(calls) == 1:  # the frame's fit: seg1 lands in the radius's other minimum
+            f = fits[0]
+            fits[0] = dataclasses.replace(f, radius_mm=f.radius_mm + 1.5,
+                                          body_radius_mm=f.body_radius_mm + 1.5,
+                                          centre_mm=f.centre_mm + np.array([1.6, 0.2, 0.3]))
+        return fits
+
+    monkeypatch.setattr(tracker_mod, "refine_bands", spoil_first)
+    out = {m.name: m for m in Tracker(scene.rig).track(scene.images).markers}
+    assert [c[0] for c in calls] == [["seg1", "seg2"], ["seg1"]]
+    held = calls[1][1][0]
+    seg2 = {m.name: m for m in honest.markers}["seg2"]
+    assert held[0] == pytest.approx(seg2.radius_mm, abs=1e-6)
+    assert np.linalg.norm(out["seg1"].position_mm - truth["seg1"]) < 0.3
+    assert out["seg1"].radius_mm == pytest.approx(seg2.radius_mm, abs=1e-3)
+
+    # Where the others' radii fit worse than its own, the marker keeps its own fit:
+    # here refused for its radius, not found.
+    calls.clear()
+    monkeypatch.setattr(tracker_mod, "_AGREE_RMS_FACTOR", 0.0)
+    monkeypatch.setattr(tracker_mod, "_AGREE_RMS_PX", 0.0)
+    out = {m.name: m for m in Tracker(scene.rig).track(scene.images).markers}
+    assert len(calls) == 2 and not out["seg1"].found and "mm across" in out["seg1"].reason

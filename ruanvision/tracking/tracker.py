@@ -38,6 +38,13 @@ _NAN3 = np.full(3, np.nan)
 _RADIUS_SLACK_MM = 0.25
 # How far a band cut out of clutter of its colour may fit off the rig's radius (mm).
 _CUT_RADIUS_MM = 0.35
+# Markers share one cast body and one tape: a band whose fitted radius is further
+# than this (mm) from the other markers' is fitted again with theirs (see
+# Tracker._agree_radii). Fitted radii scatter by about 0.1 mm.
+_RADIUS_AGREE_MM = 0.5
+# The fit with the others' radii is kept where its misfit is at most this much
+# larger (a factor, and px): the images do not tell the two apart.
+_AGREE_RMS_FACTOR, _AGREE_RMS_PX = 1.15, 0.03
 
 
 def _num(v: float) -> float | None:
@@ -335,6 +342,7 @@ class Tracker:
         fits: two that both fit, at different places, leave it not found."""
         self._fits = {}
         fits = self._fit(idx, [picks[i] for i in idx], pos[idx], ax[idx], warm=True)
+        fits = self._agree_radii(idx, [picks[i] for i in idx], fits)
         for i, (fit, used, verdict) in zip(idx, fits, strict=True):
             alts = assoc.alternatives[i][: self.settings.max_alternatives]
             if alts:
@@ -342,6 +350,48 @@ class Tracker:
             if fit is not None and not verdict:
                 self._fits[i] = fit
             results[i] = self._fit_result(i, fit, used, verdict)
+
+    def _agree_radii(self, idx: list[int], picks: list[dict[int, BandDetection]],
+                     fits: list[tuple[BandFit | None, list[int], str]]
+                     ) -> list[tuple[BandFit | None, list[int], str]]:
+        """A marker whose band's radius came out more than _RADIUS_AGREE_MM from
+        the other markers' (their median) is fitted again with the others' radii
+        held (the band's and the body's beside it); where that fits its edges
+        about as well, that fit is kept. The markers share one cast body and one
+        tape, and a band's radius trades against its place: a band beside a disc
+        that stands 2 mm proud of a thin body, with clutter behind, once fitted
+        1.5 mm too large, 1.7 mm from its place, at 0.34 px RMS. A band refused
+        only for its radius is fitted again the same way. Radii held for the run
+        (a campaign's) have nothing to agree on."""
+        out = list(fits)
+        trusted = {k: (f.radius_mm, f.body_radius_mm) for k, (f, _, why) in enumerate(fits)
+                   if f is not None and not why and self.models[idx[k]].name not in self._held}
+        for k, (fit, used, why) in enumerate(fits):
+            i = idx[k]
+            if fit is None or self.models[i].name in self._held:
+                continue
+            others = [r for kk, r in trusted.items() if kk != k]
+            if not others:
+                continue
+            ref = np.median(np.array(others), axis=0)
+            if not np.isfinite(ref).all():
+                continue
+            cut = [self.cameras[c].name for c in used if picks[k][c].cut_out]
+            if why and why == self._cut_verdict(i, fit, cut, self.models[i].radius_mm):
+                # Cut out of clutter, off the rig's radius: trusted when its radius is
+                # about the other markers' instead (the rig's may be off).
+                if not self._cut_verdict(i, fit, cut, float(ref[0])):
+                    out[k] = (fit, used, "")
+                continue
+            agrees = abs(fit.radius_mm - ref[0]) <= _RADIUS_AGREE_MM
+            if agrees or (why and why != self._radius_verdict(i, fit)):
+                continue
+            held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
+                             held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
+            if held[0] is not None and not held[2] and \
+                    held[0].rms_px <= _AGREE_RMS_FACTOR * fit.rms_px + _AGREE_RMS_PX:
+                out[k] = held
+        return out
 
     def _arbitrate(self, i: int, views: list[ViewDetections],
                    first: tuple[BandFit | None, list[int], str], alts: tuple[Hypothesis, ...]
@@ -380,11 +430,13 @@ class Tracker:
         return widened, used, ""
 
     def _fit(self, idx: list[int], picks: list[dict[int, BandDetection]], pos: F64, ax: F64, *,
-             warm: bool) -> list[tuple[BandFit | None, list[int], str]]:
+             warm: bool, held: dict[str, tuple[float, float]] | None = None
+             ) -> list[tuple[BandFit | None, list[int], str]]:
         """Band-model fits of markers ``idx`` from the bands ``picks`` (one dict per
         marker), starting at ``pos``, ``ax`` (K, 3): per marker the fit, the
         camera indices used and why it cannot be trusted ("" when it can). A
-        view is dropped when it alone spoils a fit seen by three or more."""
+        view is dropped when it alone spoils a fit seen by three or more.
+        ``held``: per marker name, radii (band, body) mm to hold besides the run's."""
         s = self.settings
         out: dict[int, tuple[BandFit | None, list[int], str]] = {}
         use = {i: sorted(p) for i, p in zip(idx, picks, strict=True)}
@@ -417,7 +469,7 @@ class Tracker:
                     n_warm += 1
             fits = refine_bands(self.cameras, models, edges, start_c, start_u,
                                 half_widths_mm=half, bends_per_mm=bend, radii_mm=radii,
-                                held_radii_mm=[self._held.get(m.name) for m in models],
+                                held_radii_mm=[{**self._held, **(held or {})}.get(m.name) for m in models],
                                 max_iterations=s.max_iterations,
                                 warm_start=n_warm == len(pending))
             retry = []
@@ -446,17 +498,28 @@ class Tracker:
         if abs(ratio - 1.0) > s.width_tolerance:
             return (f"fitted band is {2 * fit.half_width_mm:.2f} mm wide, not about its "
                     f"width_mm {2 * m.half_width_mm:g}")
-        # A band that cannot be the body's (a blob of clutter fitted as one) is
-        # not a ring; the rig says how far a body may be off its diameter.
+        why = self._radius_verdict(i, fit)
+        if why:
+            return why
+        return self._cut_verdict(i, fit, cut, m.radius_mm)
+
+    def _cut_verdict(self, i: int, fit: BandFit, cut: Sequence[str], radius_mm: float) -> str:
+        """A band cut out of clutter of its colour has no silhouettes of its own:
+        only one that still fits a band of about the radius it should have (the
+        rig's, or the other markers' measured: see _agree_radii) is trusted."""
+        if cut and i not in self._held_index() and abs(fit.radius_mm - radius_mm) > _CUT_RADIUS_MM:
+            return (f"its band touches something of its colour in camera {', '.join(cut)} and cannot "
+                    f"be measured apart from it; clear the backdrop behind the robot")
+        return ""
+
+    def _radius_verdict(self, i: int, fit: BandFit) -> str:
+        """A band that cannot be the body's (a blob of clutter fitted as one) is
+        not a ring; the rig says how far a body may be off its diameter."""
+        m, s = self.models[i], self.settings
         if i not in self._held_index() and \
                 abs(fit.radius_mm - m.radius_mm) > s.diameter_tolerance_mm + _RADIUS_SLACK_MM:
             return (f"fitted band is {2 * fit.radius_mm:.2f} mm across, not about diameter_mm "
                     f"{2 * m.radius_mm:g} (tracker.diameter_tolerance_mm {s.diameter_tolerance_mm:g})")
-        # A band cut out of clutter of its colour has no silhouettes of its own:
-        # only one that still fits a band of about the rig's radius is trusted.
-        if cut and i not in self._held_index() and abs(fit.radius_mm - m.radius_mm) > _CUT_RADIUS_MM:
-            return (f"its band touches something of its colour in camera {', '.join(cut)} and cannot "
-                    f"be measured apart from it; clear the backdrop behind the robot")
         return ""
 
     def _held_index(self) -> set[int]:
