@@ -352,6 +352,9 @@ class _Problem:
         self._pair_px = self.base_scale[self.pair_pt]
         self._pair_m = self.pt_m[self.pair_pt]
         self._pair_arc = self._cur_arc[self.pair_cur]
+        # A point's own edge arc (its first candidate; the others are discs' rims,
+        # whose nearest point to a point far from the disc is rightly an end).
+        self._pair_own_arc = self._pair_arc & (cols == 0)
         self._pair_arcf = self._pair_arc.astype(np.float64)
         self._pair_linf = 1.0 - self._pair_arcf
         self._pair_neg_arcf = -self._pair_arcf
@@ -574,12 +577,16 @@ class _Problem:
                 X, m, dm = self._at(g, tau)
                 dm2 = _dot(dm, dm)
                 nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
-            # Still far, or held at its arc's end (the nearest point may be on the
-            # arc's far side: an arc seen nearly edge-on folds back), a point is
-            # searched for again from the arc's samples, as at the start.
+            # Still far, or held at its own arc's end a pixel or more away (the
+            # nearest point may be on the arc's far side: an arc seen nearly
+            # edge-on folds back), a point is searched for again from the arc's
+            # samples, as at the start. (Points just past an arc's end are held
+            # there rightly.)
             moved = np.abs(nxt - tau)
+            at_end = self._pair_own_arc & (np.abs(tau) >= g["bmax"]) & (
+                _dot(m - q, m - q) * self._pair_px**2 > 1.0)
             lost = np.flatnonzero((moved * np.sqrt(dm2) * self._pair_px > _TAU_PX)
-                                  | (self._pair_arc & ((np.abs(tau) >= g["bmax"]) | (moved > _TAU_RAD))))
+                                  | (self._pair_arc & (at_end | (moved > _TAU_RAD))))
             if len(lost):
                 sub = {k: v[lost] for k, v in g.items()}
                 ql = q[lost]
