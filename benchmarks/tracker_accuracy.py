@@ -350,6 +350,9 @@ def main() -> None:
             offsets = sorted({0.0, *(float(v) for v in args.radius_sweep.split(",") if v.strip())})
         except ValueError:
             ap.error(f"--radius-sweep: expected millimetres separated by commas, got {args.radius_sweep!r}")
+        if any(not math.isfinite(d) or abs(d) >= 0.25 * base.robot.diameter_mm for d in offsets):
+            ap.error(f"--radius-sweep: each offset must be under a quarter of the rig's diameter_mm "
+                     f"({0.25 * base.robot.diameter_mm:g} mm) either way, got {args.radius_sweep!r}")
         sys.exit(0 if radius_sweep(args, base, sizes, sources, offsets) else 1)
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
