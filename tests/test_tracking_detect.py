@@ -266,7 +266,7 @@ def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body
 
 
 def test_a_band_cut_out_of_clutter_is_trusted_at_the_other_rings_radius_when_the_rigs_is_off(
-        sim_rig, scene, setup):
+        sim_rig, scene, setup, monkeypatch):
     """A band cut out of clutter has no silhouettes of its own, so it is trusted only at
     about the radius it should have. With the rig's ring_thickness_mm 0.8 mm too thick
     (the rig's radius off), that is the other rings' measured radius: seg2 is found
@@ -280,6 +280,15 @@ def test_a_band_cut_out_of_clutter_is_trusted_at_the_other_rings_radius_when_the
         assert m.found, (m.name, m.reason)
         assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
     assert next(d for d in result.detections[cams[1].name] if d.marker == "seg2").cut_out
+    # Judged more strictly (its radius now too far from seg1's as well), it is fitted
+    # again with seg1's radii held and kept at them where that fits as well.
+    import ruanvision.tracking.tracker as tracker_mod
+
+    monkeypatch.setattr(tracker_mod, "_CUT_RADIUS_MM", 0.001)
+    strict = {m.name: m for m in Tracker(off).track(images).markers}
+    assert strict["seg2"].found, strict["seg2"].reason
+    assert strict["seg2"].radius_mm == pytest.approx(strict["seg1"].radius_mm, abs=1e-3)
+    assert np.linalg.norm(strict["seg2"].position_mm - scene.positions_mm[1]) < 0.3
 
 
 def test_the_blob_centroid_is_where_tilt_biases_it(sim_rig, scene, setup):

@@ -162,6 +162,7 @@ class Tracker:
         self._last: dict[str, _Last] = {}
         self._fits: dict[int, BandFit] = {}  # this frame's, by marker index
         self._held: dict[str, tuple[float, float]] = {}  # marker -> (band, body) radii held, mm
+        self._cut_ref: dict[int, float] = {}  # marker index -> radius a cut-out is judged by (_agree_radii)
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole. Held
@@ -361,8 +362,10 @@ class Tracker:
         tape, and a band's radius trades against its place: a band beside a disc
         that stands 2 mm proud of a thin body, with clutter behind, once fitted
         1.5 mm too large, 1.7 mm from its place, at 0.34 px RMS. A band refused
-        only for its radius is fitted again the same way. Radii held for the run
-        (a campaign's) have nothing to agree on."""
+        only for its radius is fitted again the same way; so is one cut out of
+        clutter of its colour whose radius is off the rig's and the others' by
+        more than _CUT_RADIUS_MM (but at most _RADIUS_AGREE_MM more), then judged
+        at theirs. Radii held for the run (a campaign's) have nothing to agree on."""
         out = list(fits)
         trusted = {k: (f.radius_mm, f.body_radius_mm) for k, (f, _, why) in enumerate(fits)
                    if f is not None and not why and self.models[idx[k]].name not in self._held}
@@ -377,17 +380,24 @@ class Tracker:
             if not np.isfinite(ref).all():
                 continue
             cut = [self.cameras[c].name for c in used if picks[k][c].cut_out]
+            off = abs(fit.radius_mm - ref[0])
             if why and why == self._cut_verdict(i, fit, cut, self.models[i].radius_mm):
                 # Cut out of clutter, off the rig's radius: trusted when its radius is
-                # about the other markers' instead (the rig's may be off).
+                # about the other markers' instead (the rig's may be off); a little
+                # further, when held at theirs it fits as well.
                 if not self._cut_verdict(i, fit, cut, float(ref[0])):
                     out[k] = (fit, used, "")
+                    continue
+                if off > _RADIUS_AGREE_MM + _CUT_RADIUS_MM:
+                    continue
+            elif off <= _RADIUS_AGREE_MM or (why and why != self._radius_verdict(i, fit)):
                 continue
-            agrees = abs(fit.radius_mm - ref[0]) <= _RADIUS_AGREE_MM
-            if agrees or (why and why != self._radius_verdict(i, fit)):
-                continue
-            held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
-                             held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
+            self._cut_ref = {i: float(ref[0])}
+            try:
+                held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
+                                 held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
+            finally:
+                self._cut_ref = {}
             if held[0] is not None and not held[2] and \
                     held[0].rms_px <= _AGREE_RMS_FACTOR * fit.rms_px + _AGREE_RMS_PX:
                 out[k] = held
@@ -501,7 +511,7 @@ class Tracker:
         why = self._radius_verdict(i, fit)
         if why:
             return why
-        return self._cut_verdict(i, fit, cut, m.radius_mm)
+        return self._cut_verdict(i, fit, cut, self._cut_ref.get(i, m.radius_mm))
 
     def _cut_verdict(self, i: int, fit: BandFit, cut: Sequence[str], radius_mm: float) -> str:
         """A band cut out of clutter of its colour has no silhouettes of its own:
