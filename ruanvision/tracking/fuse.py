@@ -569,24 +569,28 @@ class _Problem:
             # Far from last call's nearest points (a long step, or back from a
             # trial one) the tangent's distance is not right: it would make a
             # good step look bad. There the point moves along its curve first.
+            moved = np.abs(nxt - tau)
+            far = moved * np.sqrt(dm2) * self._pair_px > _TAU_PX
             for _ in range(_NEWTON):
-                far = np.abs(nxt - tau) * np.sqrt(dm2) * self._pair_px > _TAU_PX
                 if not far.any():
                     break
                 tau = np.where(far, nxt, tau)
                 X, m, dm = self._at(g, tau)
                 dm2 = _dot(dm, dm)
                 nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
+                moved = np.abs(nxt - tau)
+                far = moved * np.sqrt(dm2) * self._pair_px > _TAU_PX
             # Still far, or held at its own arc's end a pixel or more away (the
             # nearest point may be on the arc's far side: an arc seen nearly
             # edge-on folds back), a point is searched for again from the arc's
             # samples, as at the start. (Points just past an arc's end are held
             # there rightly.)
-            moved = np.abs(nxt - tau)
-            at_end = self._pair_own_arc & (np.abs(tau) >= g["bmax"]) & (
-                _dot(m - q, m - q) * self._pair_px**2 > 1.0)
-            lost = np.flatnonzero((moved * np.sqrt(dm2) * self._pair_px > _TAU_PX)
-                                  | (self._pair_arc & (at_end | (moved > _TAU_RAD))))
+            lost_at = far | (self._pair_arc & (moved > _TAU_RAD))
+            ends = np.flatnonzero(self._pair_own_arc & (np.abs(tau) >= g["bmax"]))
+            if len(ends):
+                off = m[ends] - q[ends]
+                lost_at[ends[_dot(off, off) * self._pair_px[ends] ** 2 > 1.0]] = True
+            lost = np.flatnonzero(lost_at)
             if len(lost):
                 sub = {k: v[lost] for k, v in g.items()}
                 ql = q[lost]

@@ -369,6 +369,10 @@ class Tracker:
         out = list(fits)
         trusted = {k: (f.radius_mm, f.body_radius_mm) for k, (f, _, why) in enumerate(fits)
                    if f is not None and not why and self.models[idx[k]].name not in self._held}
+        if len(trusted) == len(fits):
+            band = [r[0] for r in trusted.values()]
+            if max(band) - min(band) <= _RADIUS_AGREE_MM:  # (each within it of the others' median)
+                return out
         for k, (fit, used, why) in enumerate(fits):
             i = idx[k]
             if fit is None or self.models[i].name in self._held:
