@@ -512,10 +512,16 @@ class _Problem:
         parameters, the points (camera frame), their images and d/dtau there."""
         for _ in range(steps):
             _, m, dm = self._at(g, tau)
-            tau = tau - _dot(m - q, dm) / np.maximum(_dot(dm, dm), 1e-30)
-            tau = np.clip(tau, -g["bmax"], g["bmax"])
+            tau = self._newton(g["bmax"], tau, m, dm, q, _dot(dm, dm))
         X, m, dm = self._at(g, tau)
         return tau, X, m, dm
+
+    @staticmethod
+    def _newton(bmax: F64, tau: F64, m: F64, dm: F64, q: F64, dm2: F64) -> F64:
+        """One Gauss-Newton step of each curve parameter toward the curve point
+        nearest its ``q``, held to the curve's visible part: m, dm the images and
+        their d/dtau at ``tau``, dm2 = |dm|^2."""
+        return np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -bmax, bmax)
 
     @staticmethod
     def _signed(cur: dict[str, F64], ci: np.ndarray, X: F64, m: F64, dm: F64, q: F64
@@ -564,7 +570,7 @@ class _Problem:
             tau = self.pair_tau
             X, m, dm = self._at(g, tau)
         dm2 = _dot(dm, dm)
-        nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
+        nxt = self._newton(g["bmax"], tau, m, dm, q, dm2)
         if self._tau_ready:
             # Far from last call's nearest points (a long step, or back from a
             # trial one) the tangent's distance is not right: it would make a
@@ -577,7 +583,7 @@ class _Problem:
                 tau = np.where(far, nxt, tau)
                 X, m, dm = self._at(g, tau)
                 dm2 = _dot(dm, dm)
-                nxt = np.clip(tau - _dot(m - q, dm) / np.maximum(dm2, 1e-30), -g["bmax"], g["bmax"])
+                nxt = self._newton(g["bmax"], tau, m, dm, q, dm2)
                 moved = np.abs(nxt - tau)
                 far = moved * np.sqrt(dm2) * self._pair_px > _TAU_PX
             # Still far, or held at its own arc's end a pixel or more away (the
@@ -598,8 +604,7 @@ class _Problem:
                 tau = tau.copy()
                 tau[lost], X[lost], m[lost], dm[lost] = tl, Xl, ml, dml
                 nxt = nxt.copy()
-                nxt[lost] = np.clip(tl - _dot(ml - ql, dml) / np.maximum(_dot(dml, dml), 1e-30),
-                                    -sub["bmax"], sub["bmax"])
+                nxt[lost] = self._newton(sub["bmax"], tl, ml, dml, ql, _dot(dml, dml))
         self.pair_tau = nxt
         self._tau_ready = True
         d, nrm = self._signed(cur, ci, X, m, dm, q)
