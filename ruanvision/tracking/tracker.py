@@ -162,7 +162,6 @@ class Tracker:
         self._last: dict[str, _Last] = {}
         self._fits: dict[int, BandFit] = {}  # this frame's, by marker index
         self._held: dict[str, tuple[float, float]] = {}  # marker -> (band, body) radii held, mm
-        self._cut_ref: dict[int, float] = {}  # marker index -> radius a cut-out is judged by (_agree_radii)
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole. Held
@@ -364,8 +363,8 @@ class Tracker:
         1.5 mm too large, 1.7 mm from its place, at 0.34 px RMS. A band refused
         only for its radius is fitted again the same way; so is one cut out of
         clutter of its colour whose radius is off the rig's and the others' by
-        more than _CUT_RADIUS_MM (but at most _RADIUS_AGREE_MM more), then judged
-        at theirs. Radii held for the run (a campaign's) have nothing to agree on."""
+        more than _CUT_RADIUS_MM (but at most _RADIUS_AGREE_MM more): its radius is
+        then theirs. Radii held for the run (a campaign's) have nothing to agree on."""
         out = list(fits)
         trusted = {k: (f.radius_mm, f.body_radius_mm) for k, (f, _, why) in enumerate(fits)
                    if f is not None and not why and self.models[idx[k]].name not in self._held}
@@ -396,12 +395,8 @@ class Tracker:
                     continue
             elif off <= _RADIUS_AGREE_MM or (why and why != self._radius_verdict(i, fit)):
                 continue
-            self._cut_ref = {i: float(ref[0])}
-            try:
-                held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
-                                 held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
-            finally:
-                self._cut_ref = {}
+            held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
+                             held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
             if held[0] is not None and not held[2] and \
                     held[0].rms_px <= _AGREE_RMS_FACTOR * fit.rms_px + _AGREE_RMS_PX:
                 out[k] = held
@@ -452,6 +447,7 @@ class Tracker:
         view is dropped when it alone spoils a fit seen by three or more.
         ``held``: per marker name, radii (band, body) mm to hold besides the run's."""
         s = self.settings
+        held_now = {**self._held, **(held or {})}
         out: dict[int, tuple[BandFit | None, list[int], str]] = {}
         use = {i: sorted(p) for i, p in zip(idx, picks, strict=True)}
         pick_of = dict(zip(idx, picks, strict=True))
@@ -483,13 +479,13 @@ class Tracker:
                     n_warm += 1
             fits = refine_bands(self.cameras, models, edges, start_c, start_u,
                                 half_widths_mm=half, bends_per_mm=bend, radii_mm=radii,
-                                held_radii_mm=[{**self._held, **(held or {})}.get(m.name) for m in models],
+                                held_radii_mm=[held_now.get(m.name) for m in models],
                                 max_iterations=s.max_iterations,
                                 warm_start=n_warm == len(pending))
             retry = []
             for i, fit in zip(pending, fits, strict=True):
                 cut = [self.cameras[c].name for c in use[i] if pick_of[i][c].cut_out]
-                verdict = self._judge(i, fit, cut)
+                verdict = self._judge(i, fit, cut, self.models[i].name in held_now)
                 if verdict and len(use[i]) > 2 and fit.view_rms_px:
                     worst = max(fit.view_rms_px, key=lambda v: fit.view_rms_px[v])
                     use[i] = [c for c in use[i] if c != worst]
@@ -499,9 +495,11 @@ class Tracker:
             pending = retry
         return [out[i] for i in idx]
 
-    def _judge(self, i: int, fit: BandFit, cut: Sequence[str] = ()) -> str:
+    def _judge(self, i: int, fit: BandFit, cut: Sequence[str] = (), held: bool = False) -> str:
         """Why a fit cannot be trusted ("" when it can). ``cut``: the cameras whose
-        band had to be cut out of a blob it made with clutter of its colour."""
+        band had to be cut out of a blob it made with clutter of its colour;
+        ``held``: its radii were held at values measured (for the run, or the
+        other markers'), which the radius's checks then have nothing to say of."""
         s = self.settings
         m = self.models[i]
         if not fit.success or not np.isfinite(fit.centre_mm).all():
@@ -512,16 +510,15 @@ class Tracker:
         if abs(ratio - 1.0) > s.width_tolerance:
             return (f"fitted band is {2 * fit.half_width_mm:.2f} mm wide, not about its "
                     f"width_mm {2 * m.half_width_mm:g}")
-        why = self._radius_verdict(i, fit)
-        if why:
-            return why
-        return self._cut_verdict(i, fit, cut, self._cut_ref.get(i, m.radius_mm))
+        if held:
+            return ""
+        return self._radius_verdict(i, fit) or self._cut_verdict(i, fit, cut, m.radius_mm)
 
     def _cut_verdict(self, i: int, fit: BandFit, cut: Sequence[str], radius_mm: float) -> str:
         """A band cut out of clutter of its colour has no silhouettes of its own:
         only one that still fits a band of about the radius it should have (the
         rig's, or the other markers' measured: see _agree_radii) is trusted."""
-        if cut and i not in self._held_index() and abs(fit.radius_mm - radius_mm) > _CUT_RADIUS_MM:
+        if cut and abs(fit.radius_mm - radius_mm) > _CUT_RADIUS_MM:
             return (f"its band touches something of its colour in camera {', '.join(cut)} and cannot "
                     f"be measured apart from it; clear the backdrop behind the robot")
         return ""
@@ -530,14 +527,10 @@ class Tracker:
         """A band that cannot be the body's (a blob of clutter fitted as one) is
         not a ring; the rig says how far a body may be off its diameter."""
         m, s = self.models[i], self.settings
-        if i not in self._held_index() and \
-                abs(fit.radius_mm - m.radius_mm) > s.diameter_tolerance_mm + _RADIUS_SLACK_MM:
+        if abs(fit.radius_mm - m.radius_mm) > s.diameter_tolerance_mm + _RADIUS_SLACK_MM:
             return (f"fitted band is {2 * fit.radius_mm:.2f} mm across, not about diameter_mm "
                     f"{2 * m.radius_mm:g} (tracker.diameter_tolerance_mm {s.diameter_tolerance_mm:g})")
         return ""
-
-    def _held_index(self) -> set[int]:
-        return {i for i, m in enumerate(self.models) if m.name in self._held}
 
     def _fit_result(self, i: int, fit: BandFit | None, used: list[int], verdict: str) -> MarkerResult:
         name = self.models[i].name
