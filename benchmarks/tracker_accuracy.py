@@ -253,13 +253,23 @@ def report(label: str, sel: list[dict], plain: bool) -> dict:
             "wrong": len(wrong), "cov1": cov1, "cov2": cov2, "n": len(found)}
 
 
+def _mitsuba_installed() -> bool:
+    """Whether the Mitsuba source can run; says so when it cannot."""
+    try:
+        import mitsuba  # noqa: F401
+    except ImportError:
+        print("\nmitsuba: not installed (pip install mitsuba): source skipped")
+        return False
+    return True
+
+
 def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], sources: list[str],
                  offsets: list[float]) -> bool:
     """The issue's target for a radius the rig does not know: the position error grows
     by at most 0.1 mm per mm of the radius's error, up to 1 mm either way. The same
     scenes (realistic, the rings exactly the rig's ring_thickness_mm proud) with the
-    body's diameter off by twice each offset; per offset the rings found, the position
-    RMS and its growth over the offset's size from offset 0."""
+    body's diameter off by twice each offset; per offset what :func:`report` prints, then
+    the position RMS's growth over the offset's size from offset 0."""
     thickness = base.tracker.ring_thickness_mm
     print(f"{base.name}: radius sweep {', '.join(f'{d:+g}' for d in offsets)} mm (body diameter off by twice "
           f"that, rings {thickness:g} mm proud: the rig's ring_thickness_mm); sources {', '.join(sources)}; "
@@ -267,46 +277,31 @@ def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int
     ok = True
     t0 = time.perf_counter()
     for source in sources:
-        if source == "mitsuba":
-            try:
-                import mitsuba  # noqa: F401
-            except ImportError:
-                print("\nmitsuba: not installed (pip install mitsuba): source skipped")
-                ok = False
-                continue
+        if source == "mitsuba" and not _mitsuba_installed():
+            ok = False
+            continue
         print(f"\n{source}:")
-        rms0 = math.nan
-        growth = []
-        all_found = True
-        lines: dict[float, list[str]] = {}
-        for d in [0.0, *(d for d in offsets if d != 0.0)]:  # offset 0 first: the growth's base
+        rows_of: dict[float, list[dict]] = {}
+        for d in offsets:
             if source == "sim":
                 scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True, radius_off_mm=d)
             else:
                 scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
                                         "realistic", args.mitsuba_cache, args.spp, radius_off_mm=d,
                                         ring_thickness_mm=thickness)
-            rows = [r for scene in scenes for r in measure(scene, plain=False)]
-            vis = [r for r in rows if r["visible"]]
-            found = [r for r in vis if r["found"]]
-            wrong = [r for r in rows if r["found"] and r["pos"] > 1.0]
-            pos = rms([r["pos"] for r in found])
-            if d == 0.0:
-                rms0 = pos
-            all_found &= len(found) == len(vis) and not wrong
-            text = (f"  radius {d:+5.2f} mm: {len(found):3d} of {len(vis):3d} rings found, "
-                    f"{len(wrong)} wrong | "
-                    f"position RMS {pos:.3f} max {max((r['pos'] for r in found), default=math.nan):.3f} mm | "
-                    f"radius error RMS {rms([r['radius'] for r in found]):.3f} mm")
-            if d != 0.0 and math.isfinite(rms0):
-                growth.append((pos - rms0) / abs(d))
-                text += f" | growth {growth[-1]:+.3f} mm per mm"
-            lines[d] = [text] + [f"    missed: {r['label']} {r['marker']}: {r['reason']}"
-                                 for r in vis if not r["found"]]
-        for d in offsets:
-            print("\n".join(lines[d]), flush=True)
-        worst = max(growth, default=math.nan)
+            rows_of[d] = [r for scene in scenes for r in measure(scene, plain=False)]
+        stats = {d: report(f"radius {d:+.2f} mm", rows, False) for d, rows in rows_of.items()}
+        for d, rows in rows_of.items():
+            for r in rows:
+                if r["visible"] and not r["found"]:
+                    print(f"  missed at {d:+.2f} mm: {r['label']} {r['marker']}: {r['reason']}")
+        # (offsets always hold 0: the growth's base)
+        growth = {d: (st["pos_rms"] - stats[0.0]["pos_rms"]) / abs(d) for d, st in stats.items() if d != 0.0}
+        print("  growth of the position RMS per mm of radius error: "
+              + ", ".join(f"{d:+.2f} mm: {g:+.3f}" for d, g in growth.items()))
+        worst = max(growth.values(), default=math.nan)
         met = bool(growth) and worst <= 0.10
+        all_found = all(st["all_found"] and st["wrong"] == 0 for st in stats.values())
         print(f"  {source}: position error grows by at most {worst:+.3f} mm per mm of radius error "
               f"(target <= 0.10): {'met' if met else 'NOT met'}; every ring found, none wrong: "
               f"{'yes' if all_found else 'no'}")
@@ -362,10 +357,7 @@ def main() -> None:
         if source == "sim":
             scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, realistic)
         else:
-            try:
-                import mitsuba  # noqa: F401
-            except ImportError:
-                print("\nmitsuba: not installed (pip install mitsuba): source skipped")
+            if not _mitsuba_installed():
                 verdicts.append(False)
                 continue
             rig_path = resolve_rig_path(args.rig)
