@@ -4,6 +4,7 @@
         [--scenes 30] [--seed 1] [--rig RIG] [--sizes 1280x720,1920x1080] [--max-tilt 50]
         [--mitsuba-scenes 12] [--mitsuba-cache DIR] [--spp 16] [--worst 5]
     python benchmarks/tracker_accuracy.py --radius-sweep=-1,-0.5,0,0.5,1 [--source sim] [...]
+    python benchmarks/tracker_accuracy.py --blur-sweep=1.5,3 [--source mitsuba] [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -43,6 +44,15 @@ position error grows by at most 0.1 mm per mm of radius error, up to 1 mm either
 way, and every ring is still found. (The tracker refuses a fitted radius more than
 [tracker] diameter_tolerance_mm + 0.25 mm off the rig's, and one cut out of clutter
 of its colour more than a little off: at 1 mm some rings are reported not found.)
+
+``--blur-sweep`` measures whether motion blur moves the centres (the issue: up to 3 px
+it must not bias them): the same realistic scenes with the fastest ring travelling
+exactly each blur during the exposure on Mitsuba (the robot really moves; its truth is
+mid-exposure), and the simulator's sway_blur_px (each frame's line blur drawn up to it).
+A scene rendered again moves its centres by its new noise alone, so each is rendered
+once more with 0.1 px of blur, none to speak of, for that floor; the blur's own share is
+what its movement has beyond the floor. Target: every ring found, none wrong, the blur's
+own share at most 0.05 mm RMS at each blur.
 """
 
 from __future__ import annotations
@@ -132,10 +142,12 @@ def seen_by(rig: Rig, position_mm: np.ndarray, axis: np.ndarray, radius_mm: floa
 # -- sources ---------------------------------------------------------------------------
 
 def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_tilt: float,
-               realistic: bool, radius_off_mm: float | None = None) -> Iterator[BenchScene]:
+               realistic: bool, radius_off_mm: float | None = None,
+               sway_px: float | None = None) -> Iterator[BenchScene]:
     """``radius_off_mm``: the rings stand exactly the rig's ring_thickness_mm proud and
     the body is off its diameter_mm by twice this, so that every band's radius is this
-    far off the tracker's prior; the scenes are otherwise those without it."""
+    far off the tracker's prior; ``sway_px``: the renderer's sway_blur_px (each frame's
+    blur drawn up to it); the scenes are otherwise those without them."""
     models = marker_models(base)
     for size in sizes:
         rng = np.random.default_rng([seed, size[0]])
@@ -147,6 +159,8 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
             if radius_off_mm is not None:
                 render = dataclasses.replace(render, ring_proud_mm=base.tracker.ring_thickness_mm,
                                              body_diameter_offset_mm=2.0 * radius_off_mm)
+            if sway_px is not None:
+                render = dataclasses.replace(render, sway_blur_px=sway_px)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
@@ -158,20 +172,23 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
 
 def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: int, preset: str,
                    cache: Path, spp: int, radius_off_mm: float | None = None,
-                   ring_thickness_mm: float = 0.0) -> Iterator[BenchScene]:
+                   ring_thickness_mm: float = 0.0, blur_px: float | None = None) -> Iterator[BenchScene]:
     """``radius_off_mm``: as for :func:`sim_scenes` (the rings ``ring_thickness_mm``
-    proud, the body's diameter off by twice this; the realistic preset otherwise)."""
+    proud, the body's diameter off by twice this); ``blur_px``: the fastest ring's travel
+    during the exposure, exactly; the realistic preset otherwise. (Each deviation has its
+    own random stream there: fixing one leaves the others as they were.)"""
     sys.path.insert(0, str(HERE))
     import mitsuba_scenes as ms
 
     for size in sizes:
-        if radius_off_mm is None:
-            where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{preset}-seed{seed}-spp{spp}"
-            overrides: list[str] = []
-        else:
-            where = cache / (f"{rig_path.stem}-{size[0]}x{size[1]}-radius{radius_off_mm:+.1f}"
-                             f"-seed{seed}-spp{spp}")
+        variant, overrides = preset, []
+        if radius_off_mm is not None:
+            variant = f"radius{radius_off_mm:+.1f}"
             overrides = [f"proud_mm={ring_thickness_mm:g}", f"diameter_error_mm={2.0 * radius_off_mm:g}"]
+        if blur_px is not None:
+            variant = f"blur{blur_px:.1f}"
+            overrides = [f"motion_blur_px={blur_px:g}"]
+        where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{variant}-seed{seed}-spp{spp}"
         out = ms.render_benchmark(rig_path, where, n, seed, size, preset=preset, spp=spp, overrides=overrides,
                                   log=lambda line: print(f"  mitsuba {line}", flush=True))
         for k, folder in enumerate(out):
@@ -186,7 +203,10 @@ def read_scene_folder(source: str, label: str, folder: Path) -> BenchScene:
         path = next((p for p in (folder / f"{cam}.png", folder / f"{cam}.jpg") if p.exists()), None)
         if path is None:
             raise SystemExit(f"{folder}: no image for camera {cam}")
-        images[cam] = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise SystemExit(f"{path}: not an image OpenCV can read")
+        images[cam] = image
     data = json.loads((folder / "truth.json").read_text())
     truth = [TruthMarker(m["name"], np.asarray(m["position_mm"], float), np.asarray(m["axis"], float),
                          float(m["radius_mm"]), tuple(m["visible_in"])) for m in data["markers"]]
@@ -222,6 +242,7 @@ def measure(scene: BenchScene, plain: bool) -> list[dict]:
             da = r.axis - u
             s_ax = math.radians(r.axis_sigma_deg)
             row["z_axis"] = [abs(float(da @ e1)) / s_ax, abs(float(da @ e2)) / s_ax]
+            row["position_mm"] = r.position_mm
         if base is not None:
             p = base.markers[i]
             row["plain_pos"] = float(np.linalg.norm(p.position_mm - t.position_mm)) if p.found else math.nan
@@ -310,6 +331,75 @@ def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int
     return ok
 
 
+_BLUR_FLOOR_PX = 0.1  # a blur too small to matter, rendered afresh: the comparison's floor
+
+
+def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], sources: list[str],
+               blurs: list[float]) -> bool:
+    """The issue's target for motion blur: up to 3 px it must not bias the centre. The same
+    scenes (realistic otherwise) with the fastest ring travelling exactly each blur during
+    the exposure (Mitsuba: the robot really moves, its truth mid-exposure; the simulator:
+    its sway_blur_px, a line blur of each frame drawn up to it). Per blur what
+    :func:`report` prints, and how far each found centre moved from its place in the
+    scene without blur (RMS and max).
+
+    A scene rendered again differs in its noise (the sensor's, the JPEG's, Mitsuba's
+    samples) even without blur, and its centres move by that alone: the sweep renders
+    each scene once more with 0.1 px of blur (none to speak of) for that floor. What the
+    blur itself moves is the rest, sqrt(moved^2 - floor^2). Target: every ring found, none
+    wrong, and the blur's own share at most 0.05 mm RMS at each blur."""
+    blurs = sorted({0.0, _BLUR_FLOOR_PX, *blurs})
+    print(f"{base.name}: motion blur sweep {', '.join(f'{b:g}' for b in blurs)} px ({_BLUR_FLOOR_PX:g}: "
+          f"the floor); sources {', '.join(sources)}; sizes {', '.join(f'{w}x{h}' for w, h in sizes)}; "
+          "one thread")
+    ok = True
+    t0 = time.perf_counter()
+    for source in sources:
+        if source == "mitsuba" and not _mitsuba_installed():
+            ok = False
+            continue
+        print(f"\n{source}:")
+        found_at: dict[float, dict[tuple[str, str], np.ndarray]] = {}
+        met = True
+        floor = math.nan
+        for b in blurs:
+            if source == "sim":
+                scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True, sway_px=b)
+            else:
+                scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
+                                        "realistic", args.mitsuba_cache, args.spp, blur_px=b)
+            rows: list[dict] = []
+            found_at[b] = {}
+            for scene in scenes:
+                for r in measure(scene, plain=False):
+                    rows.append(r)
+                    if r["found"]:
+                        found_at[b][(r["label"], r["marker"])] = r["position_mm"]
+            st = report(f"blur {b:g} px", rows, False)
+            for r in rows:
+                if r["visible"] and not r["found"]:
+                    print(f"  missed at {b:g} px: {r['label']} {r['marker']}: {r['reason']}")
+            met &= st["all_found"] and st["wrong"] == 0
+            if b == 0.0:
+                continue
+            both = sorted(set(found_at[b]) & set(found_at[0.0]))
+            shift = [float(np.linalg.norm(found_at[b][k] - found_at[0.0][k])) for k in both]
+            text = (f"{'':>16}  centres moved from the scene without blur: RMS {rms(shift):.3f} "
+                    f"max {max(shift, default=math.nan):.3f} mm ({len(shift)} rings)")
+            if b == _BLUR_FLOOR_PX:
+                floor = rms(shift)
+                print(text + ": the floor (noise drawn again)")
+                continue
+            own = math.sqrt(max(0.0, rms(shift) ** 2 - floor**2))
+            print(text + f"; the blur's own share {own:.3f} mm")
+            met &= bool(shift) and own <= 0.05
+        print(f"  {source}: every ring found, none wrong, the blur's own share of the centres' movement "
+              f"at most 0.05 mm RMS: {'met' if met else 'NOT met'}")
+        ok &= met
+    print(f"\nblur sweep targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
+    return ok
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -331,6 +421,9 @@ def main() -> None:
                     help="instead: the same scenes with every band's radius this far off the rig's "
                          "(e.g. --radius-sweep=-1,-0.5,0,0.5,1; 0 is added): how the position error "
                          "grows with it")
+    ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",
+                    help="instead: the same scenes with this much motion blur (e.g. --blur-sweep=1.5,3; "
+                         "0 is added): how far it moves the centres")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     base = resolve_rig(args.rig)
@@ -349,6 +442,14 @@ def main() -> None:
             ap.error(f"--radius-sweep: each offset must be under a quarter of the rig's diameter_mm "
                      f"({0.25 * base.robot.diameter_mm:g} mm) either way, got {args.radius_sweep!r}")
         sys.exit(0 if radius_sweep(args, base, sizes, sources, offsets) else 1)
+    if args.blur_sweep is not None:
+        try:
+            blurs = sorted({0.0, *(float(v) for v in args.blur_sweep.split(",") if v.strip())})
+        except ValueError:
+            ap.error(f"--blur-sweep: expected pixels separated by commas, got {args.blur_sweep!r}")
+        if any(not math.isfinite(b) or not 0.0 <= b <= 20.0 for b in blurs):
+            ap.error(f"--blur-sweep: each blur must be 0-20 px, got {args.blur_sweep!r}")
+        sys.exit(0 if blur_sweep(args, base, sizes, sources, blurs) else 1)
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
     verdicts = []
