@@ -49,10 +49,12 @@ of its colour more than a little off: at 1 mm some rings are reported not found.
 it must not bias them): the same realistic scenes with the fastest ring travelling
 exactly each blur during the exposure on Mitsuba (the robot really moves; its truth is
 mid-exposure), and the simulator's sway_blur_px (each frame's line blur drawn up to it).
-A scene rendered again moves its centres by its new noise alone, so each is rendered
-once more with 0.1 px of blur, none to speak of, for that floor; the blur's own share is
-what its movement has beyond the floor. Target: every ring found, none wrong, the blur's
-own share at most 0.05 mm RMS at each blur.
+Per blur: how far the centres moved from the scene without blur, RMS and max, and their
+mean movement per axis with its standard error (the bias: what moves every centre the
+same way). A scene rendered again moves its centres by its new noise alone, so each is
+rendered once more with 0.1 px of blur, none to speak of, for that floor; the blur's own
+share is what the RMS has beyond it (scatter the blur adds, not necessarily a bias).
+Target: every ring found, none wrong, and the bias under 0.03 mm on every axis.
 """
 
 from __future__ import annotations
@@ -346,8 +348,10 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
     A scene rendered again differs in its noise (the sensor's, the JPEG's, Mitsuba's
     samples) even without blur, and its centres move by that alone: the sweep renders
     each scene once more with 0.1 px of blur (none to speak of) for that floor. What the
-    blur itself moves is the rest, sqrt(moved^2 - floor^2). Target: every ring found, none
-    wrong, and the blur's own share at most 0.05 mm RMS at each blur."""
+    blur itself moves is the rest, sqrt(moved^2 - floor^2): scatter or bias. The bias is
+    what moves every centre the same way: the movements' mean per axis (with its standard
+    error). Target: every ring found, none wrong, and the bias under 0.03 mm on every axis
+    at each blur."""
     blurs = sorted({0.0, _BLUR_FLOOR_PX, *blurs})
     print(f"{base.name}: motion blur sweep {', '.join(f'{b:g}' for b in blurs)} px ({_BLUR_FLOOR_PX:g}: "
           f"the floor); sources {', '.join(sources)}; sizes {', '.join(f'{w}x{h}' for w, h in sizes)}; "
@@ -391,10 +395,14 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
                 print(text + ": the floor (noise drawn again)")
                 continue
             own = math.sqrt(max(0.0, rms(shift) ** 2 - floor**2))
-            print(text + f"; the blur's own share {own:.3f} mm")
-            met &= bool(shift) and own <= 0.05
-        print(f"  {source}: every ring found, none wrong, the blur's own share of the centres' movement "
-              f"at most 0.05 mm RMS: {'met' if met else 'NOT met'}")
+            d = np.array([found_at[b][k] - found_at[0.0][k] for k in both]).reshape(-1, 3)
+            bias = d.mean(axis=0) if len(d) else np.full(3, math.nan)
+            se = d.std(axis=0) / math.sqrt(max(len(d) - 1, 1)) if len(d) else np.full(3, math.nan)
+            print(text + f"; the blur's own share {own:.3f} mm; their mean (the bias) x y z "
+                  + " ".join(f"{m:+.3f}" for m in bias) + " mm, +- " + " ".join(f"{e:.3f}" for e in se))
+            met &= bool(shift) and bool(np.all(np.abs(bias) <= 0.03))
+        print(f"  {source}: every ring found, none wrong, the centres' mean movement (the bias) under "
+              f"0.03 mm on every axis: {'met' if met else 'NOT met'}")
         ok &= met
     print(f"\nblur sweep targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
     return ok
