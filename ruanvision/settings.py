@@ -256,7 +256,7 @@ class TrackerSettings:
              "(0 = no discs)", minimum=0.0, maximum=100.0)
     luma_edges: bool = setting(
         True, "where a frame's colour is blurrier than its brightness (a webcam's JPEG keeps "
-              "brightness at full resolution, colour at half), place a band's edges by brightness")
+              "brightness at full resolution, colour at half), place a band's edges across it by brightness")
     body_silhouettes: bool = setting(
         True, "also fit the body's silhouettes just beyond each band (sharp in brightness "
               "whatever the colour edges)")

@@ -119,6 +119,41 @@ def test_a_shaded_band_end_is_found_where_it_meets_a_brighter_backdrop(sim_rig, 
         assert np.linalg.norm(mk.position_mm - shaded.positions_mm[i]) < 0.1, mk.name
 
 
+def test_a_jpeg_frames_band_ends_lie_on_the_outline_on_the_lit_and_the_shaded_side(sim_rig, setup):
+    """A webcam's JPEG (4:2:0, quality 80) and a key light from eight directions round
+    the robot: a band's end is brighter than the grey backdrop on its lit side, darker
+    on its shaded one. In the frame's levels a blurred step lies toward its dark side,
+    so both ends sat 0.3-0.4 px inside the band (up to 0.66 px); placed in linear
+    light, where the camera mixed them, they lie on the true outline."""
+    cams, groups = setup
+    mats = marker_material_mm(sim_rig)
+    shape = pcc_shape(sim_rig, **POSE)
+    runs: dict[str, list[float]] = {"lit": [], "shaded": []}
+    for az in np.radians(np.arange(0.0, 360.0, 45.0)):
+        light = (float(np.cos(az)), float(np.sin(az)), -0.35)
+        render = dataclasses.replace(ideal_render(sim_rig.sim.render), jpeg_quality=80, light_dir=light,
+                                     ambient=0.3, diffuse=0.8, background_rgb=(120, 120, 120))
+        scene = make_scene(sim_rig, shape, render, seed=7)
+        for cam in cams:
+            view = detect_view(scene.images[cam.name], cam, groups, sim_rig.tracker)
+            for i, m in enumerate(sim_rig.markers):
+                det = band_near(view, cam, i, scene.positions_mm[i])
+                assert det.edge_group is not None
+                outline = true_outline_px(cam, shape, mats[i], m.width_mm, 15.0)
+                d = signed_distance_px(det.edge_points_px, outline)
+                c_px = cam.project(scene.positions_mm[i][None])[0]
+                to_light = cam.project((scene.positions_mm[i] + 30.0 * np.array(light))[None])[0] - c_px
+                for end in (0, 1):
+                    sel = det.edge_group == 2 * SIDE + end
+                    if sel.sum() >= 3:
+                        lit = float((det.edge_points_px[sel].mean(axis=0) - c_px) @ to_light) > 0
+                        runs["lit" if lit else "shaded"].append(float(d[sel].mean()))
+    for side, means in runs.items():
+        assert len(means) >= 15, side
+        assert abs(np.mean(means)) < 0.15, (side, np.mean(means))
+        assert np.abs(means).max() < 0.45, (side, np.abs(means).max())
+
+
 def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
     """Across a blue band, a cyan box behind the robot just beyond the tip disc projects
     higher on the band's colour than the band does: the band's edges are those of the run
@@ -176,7 +211,7 @@ def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
     are sharp changes of colour too. The silhouette is looked for from half a pixel inside
     the outermost band sample on: the end, not the highlight's edge 1.5 px further in
     (which a search from 2 px inside took, being the innermost)."""
-    from ruanvision.tracking.detect import _SRGB_TO_LINEAR, _colour_steps, _directional, _norm3
+    from ruanvision.tracking.detect import _colour_steps, _norm3, _Rates
 
     crop = np.zeros((9, 40, 3), np.float32)
     crop[:] = (40, 40, 220)  # the red band (BGR)
@@ -187,23 +222,58 @@ def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
     lin = cv2.GaussianBlur(np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92).astype(np.float32),
                            (0, 0), 0.6)
     crop = np.round(255.0 * np.where(lin > 0.0031308, 1.055 * lin ** (1 / 2.4) - 0.055, 12.92 * lin)
-                    ).astype(np.float32)
-    colour = (crop, cv2.Sobel(crop, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-              cv2.Sobel(crop, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
-    crop_l = _SRGB_TO_LINEAR[crop.astype(np.uint8)]
-    linear = (crop_l, cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-              cv2.Sobel(crop_l, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
+                    ).astype(np.uint8)
     xs = np.arange(10.0, 30.0, 0.5)  # three profiles along +x, samples every half pixel
     ys = np.array([3.0, 4.0, 5.0])
     rel = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), axis=2)
     dr = np.tile([1.0, 0.0], (3, 1))
     at = np.full(3, int(np.searchsorted(xs, 21.0)))  # the outermost band sample: x = 21
-    G = _norm3(_directional(colour, rel, dr, at, -8, 8))  # both windows and the samples around them
-    G_lin = _norm3(_directional(linear, rel, dr, at, -8, 8))
+    rate, G_lin = _Rates(crop, dr[0]).along(rel, dr, at, -8, 8, [np.arange(3)])  # both windows and more
+    G = _norm3(rate)
     got = _colour_steps(G, at, 1, 4, G_lin)
     np.testing.assert_allclose(xs[0] + 0.5 * got, 21.5, atol=0.5)  # the highlight's blur pulls a little
     old = _colour_steps(G, at, 4, 4, G_lin)
     assert np.all(xs[0] + 0.5 * old < 20.5)  # the highlight's outer edge
+
+
+def test_the_rates_along_profiles_are_the_whole_crops_sobel_derivative_sampled():
+    """The silhouettes' colour derivatives are computed only in small boxes round the
+    samples that need them, each pixel once: there they equal the whole crop's 3x3
+    Sobel derivative (in the levels, and in linear light), sampled at the same points,
+    the crop's own border included; profiles left out read zero."""
+    from ruanvision.tracking.detect import _SRGB_TO_LINEAR, _norm3, _Rates, _sample
+
+    rng = np.random.default_rng(5)
+    crop = cv2.GaussianBlur(rng.integers(0, 256, (60, 90, 3), dtype=np.uint8), (0, 0), 1.5)
+    u = np.array([np.cos(0.7), np.sin(0.7)])
+    starts = np.array([[3.2, 2.5], [8.7, 5.1], [60.3, 30.6], [70.9, 41.2], [40.0, 50.0]])
+    dr = np.array([[1.0], [1.0], [-1.0], [-1.0], [1.0]]) * u
+    s = np.arange(0.0, 20.0, 0.5)
+    rel = starts[:, None, :] + s[None, :, None] * dr[:, None, :]
+    rel[1, :, 0] -= 6.0  # running off the crop's left edge
+    at = np.array([10, 14, 12, 9, 20])
+    rates = _Rates(crop, u)
+    levels, linear = rates.along(rel, dr, at, -6, 8, [np.array([0, 1]), np.array([2, 3])], grow=3)
+    sob = [cv2.Sobel(img, cv2.CV_32F, dx, 1 - dx, ksize=3, scale=0.125)
+           for img in (crop.astype(np.float32), _SRGB_TO_LINEAR[crop]) for dx in (1, 0)]
+    for row in range(4):
+        gi = np.clip(at[row] + np.arange(-6, 9), 0, len(s) - 1)
+        pts = rel[row, gi]
+        want = _sample(sob[0], pts) * dr[row, 0] + _sample(sob[1], pts) * dr[row, 1]
+        want_l = _norm3(_sample(sob[2], pts) * dr[row, 0] + _sample(sob[3], pts) * dr[row, 1])
+        np.testing.assert_allclose(levels[row, gi], want, atol=1e-3)
+        np.testing.assert_allclose(linear[row, gi], want_l, atol=1e-3)
+        rest = np.setdiff1d(np.arange(len(s)), gi)
+        assert not levels[row, rest].any() and not linear[row, rest].any()
+    assert not levels[4].any() and not linear[4].any()
+    # A later call whose samples lie in the first's boxes reads what they computed:
+    # the same as a fresh one.
+    at2 = at + np.array([2, -2, 1, 3, 0])
+    again = rates.along(rel, dr, at2, -6, 8, [np.array([0, 1]), np.array([2, 3])])
+    fresh = _Rates(crop, u).along(rel, dr, at2, -6, 8, [np.array([0, 1]), np.array([2, 3])])
+    assert len(rates.done) == 2
+    for got, want in zip(again, fresh, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-4)
 
 
 def test_a_real_rigs_frames_still_give_every_band(sim_rig, real_scene, setup):

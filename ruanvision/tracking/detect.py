@@ -42,7 +42,6 @@ from .model import BODY_BOTTOM, BODY_TOP, BOTTOM, SIDE, TOP, MarkerModel, Reach
 _SAMPLE_PX = 0.5  # step along a profile
 _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
 _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
-_LUMA_BGR = np.array([0.114, 0.587, 0.299])  # OpenCV's BGR-to-grey weights
 _HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
 # sRGB levels -> linear light (0-255): a camera's optics and pixels mix light
 # linearly and the sRGB encoding comes after, so an edge's blurred step is
@@ -265,18 +264,29 @@ def _blobs(mask: np.ndarray, step: int, offset: tuple[int, int], min_area_px: fl
 
 def _sample(signal: np.ndarray, pts: F64) -> F64:
     """Bilinear samples of an image at (..., 2) pixel positions: (...) or (..., channels)."""
+    return _samples((signal,), pts)[0]
+
+
+def _samples(signals: Sequence[np.ndarray], pts: F64) -> list[F64]:
+    """:func:`_sample` of each image at the same points."""
     shp = pts.shape[:-1]
     flat = pts.reshape(-1, 2).astype(np.float32)
     n = len(flat)
     # cv2.remap takes maps under 32767 wide: fold long point lists into rows.
     cols = min(max(n, 1), 16384)
     rows = -(-n // cols)
-    grid = np.zeros((rows * cols, 2), np.float32)
-    grid[:n] = flat
-    out = cv2.remap(signal, grid.reshape(rows, cols, 2), None, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
-    extra = out.shape[2:] if out.ndim == 3 else ()
-    return out.reshape((rows * cols, *extra))[:n].reshape(shp + extra).astype(np.float64)
+    if rows * cols == n:
+        grid = flat.reshape(rows, cols, 2)
+    else:
+        grid = np.zeros((rows * cols, 2), np.float32)
+        grid[:n] = flat
+        grid = grid.reshape(rows, cols, 2)
+    res = []
+    for signal in signals:
+        out = cv2.remap(signal, grid, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        extra = out.shape[2:] if out.ndim == 3 else ()
+        res.append(out.reshape((rows * cols, *extra))[:n].reshape(shp + extra).astype(np.float64))
+    return res
 
 
 def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
@@ -309,13 +319,6 @@ def _sample_grid(image: np.ndarray, grid: tuple[F64, F64, F64, tuple[int, int]])
     out = cv2.warpAffine(image, M, (shape[1], shape[0]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_REPLICATE)
     return out.astype(np.float64)
-
-
-def _with_gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A float32 image and its x and y derivatives (smooth 3x3 Sobel, per pixel:
-    a bilinear profile's derivative has no sub-pixel peak)."""
-    return (image, cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-            cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, scale=0.125))
 
 
 def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -473,49 +476,86 @@ def _luma_edges(luma: F64, prof: F64, r_pos: F64, f_pos: F64, s: F64,
     return out_t, out_b
 
 
-def _luma_silhouettes(luma: F64, luma_grad: F64, at: np.ndarray, fp: F64, use: np.ndarray) -> F64:
-    """The silhouette profiles' steepest-step positions again, from brightness
-    where the band contrasts with what lies beyond it (see :func:`_luma_edges`):
-    luma, luma_grad (P, S) brightness and its derivative along the profiles."""
-    rows = np.flatnonzero(use)
-    if len(rows) == 0:
-        return fp
-    lprof = luma[rows]
-    lgrad = luma_grad[rows]
-    k = round(_LEVEL_PX / _SAMPLE_PX)
-    S = lprof.shape[1]
-    c = _clip(np.round(fp[rows]).astype(np.int64), 0, S - 1)
-    r = np.arange(len(rows))
-    sign = np.sign(lprof[r, _clip(c - k, 0, S - 1)] - lprof[r, _clip(c + k, 0, S - 1)])
-    lpos, lin, lout = _edge_peak(sign[:, None] * lgrad, sign[:, None] * lprof, at[rows])
-    out = fp.copy()
-    ok = np.isfinite(lpos) & (lin - lout > 20.0) & (np.abs(lpos - fp[rows]) * _SAMPLE_PX < 1.0)
-    out[rows[ok]] = lpos[ok]
-    return out
-
-
 def _norm3(x: F64) -> F64:
     """Euclidean norm over the last axis (three colour channels)."""
     return np.sqrt(np.einsum("...c,...c->...", x, x))
 
 
-def _directional(colour: tuple[np.ndarray, np.ndarray, np.ndarray], rel: F64, dr: F64,
-                 at: np.ndarray, lo: int, hi: int) -> F64:
-    """(P, S, 3) the colour's derivative along each profile, per BGR channel,
-    from sample ``at + lo`` to ``at + hi`` of each (clipped to the profile) and
-    zero elsewhere: what the silhouette searches read, near the band's end.
-    ``colour`` is the crop (float BGR) and its x and y gradients, ``rel`` (P, S,
-    2) the profiles' samples in it, running along dr (P, 2)."""
-    P, S = rel.shape[:2]
-    rows = np.arange(P)[:, None]
-    gi = _clip(at[:, None] + np.arange(lo, hi + 1)[None, :], 0, S - 1)
-    pts = rel[rows, gi]
-    out = np.zeros((P, S, 3))
-    out[rows, gi] = _sample(colour[1], pts) * dr[:, None, 0:1] + _sample(colour[2], pts) * dr[:, None, 1:2]
-    return out
+# Sobel's 3x3 x and y derivatives (correlation kernels), per pixel: smooth (a
+# bilinear profile's derivative has no sub-pixel peak).
+_SOBEL_X = np.array([[-1, 0, 1], [-2, 0, 2], [-1, 0, 1]], np.float32) * np.float32(0.125)
+_SOBEL_Y = np.ascontiguousarray(_SOBEL_X.T)
 
 
-def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | None) -> F64:
+class _Rates:
+    """How the colour changes along profiles that run along one line (a band's
+    silhouettes' and the body's, along the band), per BGR channel, as a 3x3
+    Sobel derivative gives it: in the frame's levels and in linear light, from
+    the crop (uint8 BGR), differentiated only around the samples that need it (a
+    few pixels at each end of a band, a small part of its crop), each pixel once."""
+
+    def __init__(self, crop: np.ndarray, direction: F64) -> None:
+        self.crop = crop
+        self.u = direction
+        # The Sobel derivative along the direction, in one 3x3 kernel.
+        self.kernel = float(direction[0]) * _SOBEL_X + float(direction[1]) * _SOBEL_Y
+        h, w = crop.shape[:2]
+        self.levels = np.zeros((h, w, 3), np.float32)
+        self.linear = np.zeros((h, w, 3), np.float32)
+        self.done: list[tuple[int, int, int, int]] = []  # pixels (x0, y0, x1, y1) computed
+
+    def _cover(self, pts: np.ndarray, grow: int) -> None:
+        """Compute the derivatives where bilinear samples at ``pts`` (float32,
+        (N, 2)) read them, and ``grow`` pixels around, unless already done."""
+        h, w = self.crop.shape[:2]
+        bx, by, bw, bh = cv2.boundingRect(pts)
+        need = (max(0, bx), max(0, by), min(w, bx + bw + 1), min(h, by + bh + 1))
+        if any(d[0] <= need[0] and d[1] <= need[1] and d[2] >= need[2] and d[3] >= need[3]
+               for d in self.done):
+            return
+        # A pixel's margin for the 3x3 derivative; only the box's inside is kept (its
+        # edge saw the box's border, not the crop's pixels beyond), where the crop's
+        # own edge is not the box's.
+        x0, y0 = min(max(0, need[0] - grow - 1), w - 3), min(max(0, need[1] - grow - 1), h - 3)
+        x1, y1 = max(min(w, need[2] + grow + 1), x0 + 3), max(min(h, need[3] + grow + 1), y0 + 3)
+        box = self.crop[y0:y1, x0:x1]
+        a, b = int(x0 > 0), int(y0 > 0)
+        c, e = (x1 - x0) - int(x1 < w), (y1 - y0) - int(y1 < h)
+        self.levels[y0 + b:y0 + e, x0 + a:x0 + c] = cv2.filter2D(box, cv2.CV_32F, self.kernel)[b:e, a:c]
+        self.linear[y0 + b:y0 + e, x0 + a:x0 + c] = cv2.filter2D(
+            cv2.LUT(box, _SRGB_TO_LINEAR), -1, self.kernel)[b:e, a:c]
+        self.done.append((x0 + a, y0 + b, x0 + c, y0 + e))
+
+    def along(self, rel: F64, dr: F64, at: np.ndarray, lo: int, hi: int,
+              groups: Sequence[np.ndarray], grow: int = 0) -> tuple[F64, F64]:
+        """(P, S, 3) the derivative along each profile in the levels, and (P, S)
+        its magnitude in linear light, from sample ``at + lo`` to ``at + hi`` of
+        each (clipped to the profile), zero elsewhere. ``rel`` (P, S, 2): the
+        profiles' samples in the crop, running along ``dr`` (P, 2), each +-the
+        direction; ``groups``: the rows of the profiles that need it, in clusters
+        (a band's two ends), each covered by its own box, ``grow`` pixels wider
+        (for another call's samples nearby); zero on the others."""
+        P, S = rel.shape[:2]
+        levels, linear = np.zeros((P, S, 3)), np.zeros((P, S))
+        groups = [g for g in groups if len(g)]
+        if not groups:
+            return levels, linear
+        rows = np.concatenate(groups)
+        gi = _clip(at[rows][:, None] + np.arange(lo, hi + 1)[None, :], 0, S - 1)
+        pts = rel[rows[:, None], gi].astype(np.float32)
+        start = 0
+        for g in groups:
+            self._cover(pts[start:start + len(g)].reshape(-1, 2), grow)
+            start += len(g)
+        sign = np.where(dr[rows] @ self.u >= 0.0, 1.0, -1.0)
+        at_lv, at_li = _samples((self.levels, self.linear), pts)
+        levels[rows[:, None], gi] = at_lv * sign[:, None, None]
+        linear[rows[:, None], gi] = _norm3(at_li)
+        return levels, linear
+
+
+def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | None,
+                  lin_reach: int = 2) -> F64:
     """Sub-pixel position of the innermost sharp change of colour on each profile,
     from ``inward`` samples inside sample ``at`` to ``reach`` samples beyond it.
 
@@ -525,18 +565,20 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | 
     terminator on), and the chroma's or brightness's steepest fall lies inside
     the limb, up to a few pixels, while the step onto the backdrop, brighter or
     darker, stays sharp. ``G`` (P, S) is the magnitude of the colour gradient
-    along the profiles (BGR, from :func:`_directional`, which must cover the
+    along the profiles (BGR, from :meth:`_Rates.along`, which must cover the
     window and a sample either side of it); its innermost local
     peak of at least half the window's largest there is the step, placed by a
     parabola through its neighbours. A peak under 6 levels per pixel is noise.
-    With ``G_lin`` (a lossless frame), the peak found in the sRGB levels is
+    With ``G_lin``, the peak found in the sRGB levels is
     placed in linear light: G_lin, the same magnitude from the crop in linear
     light (over the window and two samples either side of it), has its own
-    peak within a pixel of the levels' (a blurred step between a bright and a
-    dark surface is steepest in linear light at its middle, in the levels
-    toward the dark side, by a few tenths of a pixel with a pixel of blur),
-    and the parabola goes through that one. Returns positions (samples; NaN
-    where none).
+    peak within ``lin_reach`` samples of the levels' (a blurred step between a
+    bright and a dark surface is steepest in linear light at its middle, in the
+    levels toward the dark side, by a few tenths of a pixel with a pixel of
+    blur), and the parabola goes through that one. ``lin_reach`` 2 is a pixel;
+    a webcam's JPEG takes 1, half a pixel: its blocky colour, in linear light,
+    may peak at the next step beyond. Returns positions (samples; NaN where
+    none).
     """
     P, S = G.shape
     win = _clip(at[:, None] + np.arange(-inward, reach + 1)[None, :], 1, S - 2)
@@ -544,14 +586,14 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | 
     g, g_in, g_out = G[rows[:, None], win], G[rows[:, None], win - 1], G[rows[:, None], win + 1]
     peak = (g >= g_in) & (g > g_out) & (g >= 0.5 * g.max(axis=1, keepdims=True)) & (g > 6.0)
     c = win[rows, np.argmax(peak, axis=1)]
-    if G_lin is not None:
-        near = _clip(c[:, None] + np.arange(-2, 3)[None, :], 1, S - 2)
-        c_lin = near[rows, np.argmax(G_lin[rows[:, None], near], axis=1)]
-        a, b, e = G_lin[rows, c_lin - 1], G_lin[rows, c_lin], G_lin[rows, c_lin + 1]
-        lin = (b >= a) & (b >= e) & (b > 0)
-        c = np.where(lin, c_lin, c)
-        G = np.where(lin[:, None], G_lin, G)
     a, b, e = G[rows, c - 1], G[rows, c], G[rows, c + 1]
+    if G_lin is not None:
+        near = _clip(c[:, None] + np.arange(-lin_reach, lin_reach + 1)[None, :], 1, S - 2)
+        c_lin = near[rows, np.argmax(G_lin[rows[:, None], near], axis=1)]
+        a_l, b_l, e_l = G_lin[rows, c_lin - 1], G_lin[rows, c_lin], G_lin[rows, c_lin + 1]
+        lin = (b_l >= a_l) & (b_l >= e_l) & (b_l > 0)
+        c = np.where(lin, c_lin, c)
+        a, b, e = np.where(lin, a_l, a), np.where(lin, b_l, b), np.where(lin, e_l, e)
     den = a - 2.0 * b + e
     off = np.where(den < 0, 0.5 * (a - e) / np.where(den < 0, den, -1.0), np.nan)
     return np.where(peak.any(axis=1) & (np.abs(off) <= 1.0), c + off, np.nan)
@@ -559,8 +601,7 @@ def _colour_steps(G: F64, at: np.ndarray, inward: int, reach: int, G_lin: F64 | 
 
 def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
                       long_dir: F64, across: F64, midline: object, length: float, thick: float,
-                      band_level: float, colour: tuple[np.ndarray, np.ndarray, np.ndarray],
-                      linear: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+                      band_level: float, crop_f: np.ndarray, rates: _Rates, lin_reach: int = 2
                       ) -> tuple[F64, np.ndarray, np.ndarray, F64]:
     """Points (K, 2) of the body's silhouettes just beyond the band's top and
     bottom edges, their kinds (BODY_TOP, BODY_BOTTOM), groups (two per kind:
@@ -577,9 +618,9 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     further in; see :func:`_colour_steps`), by at least 10 levels and 40 % of
     the body's mean difference from the backdrop (a shaded body's
     silhouette, barely above a dark backdrop's noise, is left out), near the
-    band's ends. ``colour``: the crop (float BGR) and its x and y gradients;
-    ``linear``: the same in linear light, where a lossless frame's steps are
-    placed (None: in the levels).
+    band's ends. ``crop_f``: the crop (float BGR); ``rates``: its colour's
+    derivatives, the steps placed in linear light within ``lin_reach`` samples
+    of the levels' (:func:`_colour_steps`).
     """
     mid = typing.cast("typing.Callable[[float], float]", midline)
     back = min(0.25 * length, 1.5 * thick + 3.0)
@@ -597,7 +638,7 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     inside_crop = ((rel[..., 0] >= 0) & (rel[..., 0] <= w - 1) & (rel[..., 1] >= 0)
                    & (rel[..., 1] <= h - 1)).all(axis=1)
     chroma, _ = _sample2(field, rel)
-    bgr = _sample(colour[0], rel)  # (P, S, 3)
+    bgr = _sample(crop_f, rel)  # (P, S, 3)
     k = round(_LEVEL_PX / _SAMPLE_PX)
     S = bgr.shape[1]
     j0 = round(back / _SAMPLE_PX)  # the sample at the band's end
@@ -610,8 +651,10 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     near = _norm3(bgr - beyond[:, None]) > np.maximum(10.0, 0.2 * lit_step)[:, None]
     idx = np.arange(S)[None, :]
     at = _clip(np.where(near & (idx > 2), idx, 0).max(axis=1), 1, S - 2)
-    pos = _colour_steps(_norm3(_directional(colour, rel, dr, at, -k - 3, k + 3)), at, k, k,
-                        None if linear is None else _norm3(_directional(linear, rel, dr, at, -k - 3, k + 3)))
+    # (2 px wider: the band's silhouettes, measured next, read a little further out.)
+    rate, rate_l = rates.along(rel, dr, at, -k - 3, k + 3,
+                               [r[inside_crop[r] & (at[r] > 2)] for r in _BODY_END_ROWS], grow=3)
+    pos = _colour_steps(_norm3(rate), at, k, k, rate_l, lin_reach)
     pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
     rr = np.arange(len(pos))
     contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
@@ -631,6 +674,7 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
 _BODY_KINDS = np.repeat(np.array([BODY_TOP, BODY_BOTTOM], np.int8), 8)
 _BODY_ENDS = np.tile(np.repeat(np.array([0, 1], np.int8), 4), 2)
 _BODY_SIGNS = np.tile(np.repeat([-1.0, 1.0], 4), 2)[:, None]
+_BODY_END_ROWS = (np.flatnonzero(_BODY_ENDS == 0), np.flatnonzero(_BODY_ENDS == 1))
 _ARANGE4 = np.arange(4.0)
 
 
@@ -775,11 +819,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # half-way at its middle in linear light, in the sRGB levels a few tenths
     # of a pixel into the band): the chroma signal's half-way crossing near the
     # levels', and the silhouettes' steps (:func:`_colour_steps`). A webcam's
-    # JPEG blurs the colour in the levels (4:2:0), after the optics: there
-    # every edge stays in the levels, which keeps them consistent with each
-    # other (their common shift is the band's radius and width, fitted);
-    # measured on both benchmark sources, linear light there gave no better
-    # positions and worse axes.
+    # JPEG blurs the colour in the levels (4:2:0), after the optics: there the
+    # edges across the band stay in the levels, which keeps them consistent
+    # with each other (their common shift is the band's radius and width,
+    # fitted; measured on both benchmark sources, linear light there gave no
+    # better positions and worse axes). The silhouettes are placed in linear
+    # light in both (see below).
     crop_l = None
     top_l, bot_l = top, bot
     if not blurred:
@@ -815,8 +860,14 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # The chroma signal's and brightness's gradients are the colour gradient's
     # projections (both are linear in the colour), taken at the samples that
     # need them.
-    colour = _with_gradients(crop_f)
-    linear = None if crop_l is None else _with_gradients(crop_l)
+    # The silhouettes, the band's and the body's, are placed in linear light in
+    # every frame, a webcam's JPEG too: a band's or the body's end is brighter
+    # than the backdrop on its lit side and darker on its shaded one, so in the
+    # levels both lie toward the light (by 0.2-0.4 px in a JPEG frame, measured
+    # on both benchmark sources), and the centre with them. In a JPEG frame the
+    # linear step is looked for within half a pixel of the levels' (lin_reach).
+    rates = _Rates(crop, long_dir)
+    lin_reach = 1 if blurred else 2
 
     # The band's midline (across offset as a function of t), to find its ends.
     tg = t[even] / length
@@ -834,6 +885,12 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     n_side = 0 if sagitta > 0.5 * med else max(3, int(0.6 * med / _SIDE_STEP_PX) + 1)
     offs = (np.arange(n_side) - (n_side - 1) / 2) * (0.6 * med / max(n_side - 1, 1))
     inside_ref = _median(np.concatenate([r_in[even], f_in[even]]))
+    # (The body's first: its profiles' boxes take in the band's ends.)
+    body_pts, body_kind, body_group, body_step = (
+        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref, crop_f,
+                          rates, lin_reach)
+        if settings.body_silhouettes
+        else (np.zeros((0, 2)), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0)))
     side_pts = np.zeros((0, 2))
     side_step = np.zeros(0)
     end_t = np.zeros(0)
@@ -868,7 +925,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         # (the colour step's window, the pixel around it where linear light
         # places it, and a neighbour).
         k_lv = round(_LEVEL_PX / _SAMPLE_PX)
-        sdir = _directional(colour, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 3)
+        ends = [np.flatnonzero(okp[:n_side]), n_side + np.flatnonzero(okp[n_side:])]
+        sdir, sdir_l = rates.along(srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 3, ends)
         sgrad = sdir @ group.chroma_bgr
         fp, fin, fout = _edge_peak(sgrad, sprof, np.maximum(lastin, 0))
         # Where the band's end is dark (shaded), its colour's steepest step is the
@@ -890,26 +948,16 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         # beyond it (a shaded end's faded colour still is the band's): the
         # chroma's steepest fall or crossing above stands where no such step is
         # found. A shaded end with one is kept.
-        at_step = _colour_steps(_norm3(sdir), np.maximum(lastin, 0), 1, 2 * k_lv,
-                                None if linear is None else _norm3(_directional(
-                                    linear, srel, dr, np.maximum(lastin, 0), -k_lv - 2, 2 * k_lv + 3)))
+        at_step = _colour_steps(_norm3(sdir), np.maximum(lastin, 0), 1, 2 * k_lv, sdir_l, lin_reach)
         stepped = np.isfinite(at_step)
         fp = np.where(stepped, at_step, fp)
         good |= okp & stepped & dark
-        if blurred:
-            luma_grad = sdir @ _LUMA_BGR
-            fp = _luma_silhouettes(sluma, luma_grad, np.maximum(lastin, 0), fp, good & ~dark)
         dist = fp * _SAMPLE_PX + sl[0]
         side_pts = st0[good] + dist[good, None] * dr[good]
         side_step = (fin - fout)[good]
         te_all = np.concatenate(t_end)
         end_t = te_all + np.sign(te_all) * dist
     lo_sel, hi_sel = good[:n_side], good[n_side:]
-    body_pts, body_kind, body_group, body_step = (
-        _body_silhouettes(field, origin, centre0, long_dir, across, midline, length, med, inside_ref, colour,
-                          linear)
-        if settings.body_silhouettes
-        else (np.zeros((0, 2)), np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0)))
 
     top_pts = line[even] + top_fit[even][:, None] * across
     bot_pts = line[even] + bot_fit[even][:, None] * across

@@ -133,8 +133,8 @@ _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # to put 68 % within 1 sigma, only 92 % fell within 2, and a paper's error bars
 # are 2-sigma ones). It then puts 73 % within 1 sigma. Checked on the
 # independent Mitsuba scenes, which the benchmark also reports.
-_SIGMA_SCALE_POSITION = 1.45
-_SIGMA_SCALE_AXIS = 0.97
+_SIGMA_SCALE_POSITION = 1.22
+_SIGMA_SCALE_AXIS = 0.99
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
