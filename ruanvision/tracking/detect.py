@@ -267,25 +267,30 @@ def _sample(signal: np.ndarray, pts: F64) -> F64:
     return _samples((signal,), pts)[0]
 
 
-def _samples(signals: Sequence[np.ndarray], pts: F64) -> list[F64]:
-    """:func:`_sample` of each image at the same points."""
-    shp = pts.shape[:-1]
+def _remap_grid(pts: F64) -> tuple[np.ndarray, int]:
+    """(rows, cols, 2) float32 map of (..., 2) pixel positions for cv2.remap, and how
+    many of its entries are the points (the rest pad the last row)."""
     flat = pts.reshape(-1, 2).astype(np.float32)
     n = len(flat)
     # cv2.remap takes maps under 32767 wide: fold long point lists into rows.
     cols = min(max(n, 1), 16384)
     rows = -(-n // cols)
     if rows * cols == n:
-        grid = flat.reshape(rows, cols, 2)
-    else:
-        grid = np.zeros((rows * cols, 2), np.float32)
-        grid[:n] = flat
-        grid = grid.reshape(rows, cols, 2)
+        return flat.reshape(rows, cols, 2), n
+    grid = np.zeros((rows * cols, 2), np.float32)
+    grid[:n] = flat
+    return grid.reshape(rows, cols, 2), n
+
+
+def _samples(signals: Sequence[np.ndarray], pts: F64) -> list[F64]:
+    """:func:`_sample` of each image at the same points."""
+    shp = pts.shape[:-1]
+    grid, n = _remap_grid(pts)
     res = []
     for signal in signals:
         out = cv2.remap(signal, grid, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         extra = out.shape[2:] if out.ndim == 3 else ()
-        res.append(out.reshape((rows * cols, *extra))[:n].reshape(shp + extra).astype(np.float64))
+        res.append(out.reshape((-1, *extra))[:n].reshape(shp + extra).astype(np.float64))
     return res
 
 
@@ -295,17 +300,8 @@ def _sample2(field: np.ndarray, pts: F64) -> tuple[F64, F64]:
     six-channel one: the values are the same; the profiles' arithmetic then
     runs on contiguous arrays.)"""
     shp = pts.shape[:-1]
-    flat = pts.reshape(-1, 2).astype(np.float32)
-    n = len(flat)
-    cols = min(max(n, 1), 16384)
-    rows = -(-n // cols)
-    if rows * cols == n:
-        grid = flat
-    else:
-        grid = np.zeros((rows * cols, 2), np.float32)
-        grid[:n] = flat
-    out = cv2.remap(field, grid.reshape(rows, cols, 2), None, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).reshape(rows * cols, 2)[:n]
+    grid, n = _remap_grid(pts)
+    out = cv2.remap(field, grid, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, 2)[:n]
     return out[:, 0].astype(np.float64).reshape(shp), out[:, 1].astype(np.float64).reshape(shp)
 
 
