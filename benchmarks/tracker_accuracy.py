@@ -286,6 +286,26 @@ def _mitsuba_installed() -> bool:
     return True
 
 
+def _variant_rows(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], source: str, *,
+                  radius_off_mm: float | None = None, blur_px: float | None = None) -> list[dict]:
+    """:func:`measure`'s rows of one source's realistic scenes with one deviation fixed:
+    every band's radius ``radius_off_mm`` off the rig's, or ``blur_px`` of motion blur."""
+    if source == "sim":
+        scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True,
+                            radius_off_mm=radius_off_mm, sway_px=blur_px)
+    else:
+        scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
+                                "realistic", args.mitsuba_cache, args.spp, radius_off_mm=radius_off_mm,
+                                ring_thickness_mm=base.tracker.ring_thickness_mm, blur_px=blur_px)
+    return [r for scene in scenes for r in measure(scene, plain=False)]
+
+
+def _print_missed(rows: list[dict], at: str) -> None:
+    for r in rows:
+        if r["visible"] and not r["found"]:
+            print(f"  missed at {at}: {r['label']} {r['marker']}: {r['reason']}")
+
+
 def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], sources: list[str],
                  offsets: list[float]) -> bool:
     """The issue's target for a radius the rig does not know: the position error grows
@@ -304,20 +324,10 @@ def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int
             ok = False
             continue
         print(f"\n{source}:")
-        rows_of: dict[float, list[dict]] = {}
-        for d in offsets:
-            if source == "sim":
-                scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True, radius_off_mm=d)
-            else:
-                scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
-                                        "realistic", args.mitsuba_cache, args.spp, radius_off_mm=d,
-                                        ring_thickness_mm=thickness)
-            rows_of[d] = [r for scene in scenes for r in measure(scene, plain=False)]
+        rows_of = {d: _variant_rows(args, base, sizes, source, radius_off_mm=d) for d in offsets}
         stats = {d: report(f"radius {d:+.2f} mm", rows, False) for d, rows in rows_of.items()}
         for d, rows in rows_of.items():
-            for r in rows:
-                if r["visible"] and not r["found"]:
-                    print(f"  missed at {d:+.2f} mm: {r['label']} {r['marker']}: {r['reason']}")
+            _print_missed(rows, f"{d:+.2f} mm")
         # (offsets always hold 0: the growth's base)
         growth = {d: (st["pos_rms"] - stats[0.0]["pos_rms"]) / abs(d) for d, st in stats.items() if d != 0.0}
         print("  growth of the position RMS per mm of radius error: "
@@ -367,27 +377,16 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
         met = True
         floor = math.nan
         for b in blurs:
-            if source == "sim":
-                scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, True, sway_px=b)
-            else:
-                scenes = mitsuba_scenes(resolve_rig_path(args.rig), sizes, args.mitsuba_scenes, args.seed,
-                                        "realistic", args.mitsuba_cache, args.spp, blur_px=b)
-            rows: list[dict] = []
-            found_at[b] = {}
-            for scene in scenes:
-                for r in measure(scene, plain=False):
-                    rows.append(r)
-                    if r["found"]:
-                        found_at[b][(r["label"], r["marker"])] = r["position_mm"]
+            rows = _variant_rows(args, base, sizes, source, blur_px=b)
+            found_at[b] = {(r["label"], r["marker"]): r["position_mm"] for r in rows if r["found"]}
             st = report(f"blur {b:g} px", rows, False)
-            for r in rows:
-                if r["visible"] and not r["found"]:
-                    print(f"  missed at {b:g} px: {r['label']} {r['marker']}: {r['reason']}")
+            _print_missed(rows, f"{b:g} px")
             met &= st["all_found"] and st["wrong"] == 0
             if b == 0.0:
                 continue
             both = sorted(set(found_at[b]) & set(found_at[0.0]))
-            shift = [float(np.linalg.norm(found_at[b][k] - found_at[0.0][k])) for k in both]
+            d = np.array([found_at[b][k] - found_at[0.0][k] for k in both]).reshape(-1, 3)
+            shift = [float(v) for v in np.linalg.norm(d, axis=1)]
             text = (f"{'':>16}  centres moved from the scene without blur: RMS {rms(shift):.3f} "
                     f"max {max(shift, default=math.nan):.3f} mm ({len(shift)} rings)")
             if b == _BLUR_FLOOR_PX:
@@ -395,7 +394,6 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
                 print(text + ": the floor (noise drawn again)")
                 continue
             own = math.sqrt(max(0.0, rms(shift) ** 2 - floor**2))
-            d = np.array([found_at[b][k] - found_at[0.0][k] for k in both]).reshape(-1, 3)
             bias = d.mean(axis=0) if len(d) else np.full(3, math.nan)
             se = d.std(axis=0) / math.sqrt(max(len(d) - 1, 1)) if len(d) else np.full(3, math.nan)
             print(text + f"; the blur's own share {own:.3f} mm; their mean (the bias) x y z "
