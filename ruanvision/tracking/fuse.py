@@ -42,7 +42,7 @@ from scipy.optimize import least_squares
 
 from .._types import F64
 from ..geometry.camera import Camera, triangulate
-from .model import BODY_BOTTOM, BODY_TOP, TOP, MarkerModel
+from .model import BODY_BOTTOM, BODY_TOP, TOP, MarkerModel, cross
 
 # -- linear fusion ------------------------------------------------------------
 
@@ -79,7 +79,7 @@ def axis_from_planes(cameras: Sequence[Camera], centres_px: object, axis_dirs: o
             continue
         rays = cam.rays(np.vstack([pc[c][ok], pc[c][ok] + step_px * ad[c][ok]]))
         a, b = rays[: ok.sum()], rays[ok.sum():]
-        n = _cross(a, b)
+        n = cross(a, b)
         normals[c, ok] = n / np.linalg.norm(n, axis=1, keepdims=True)
         along[c, ok] = b - a
     out = np.full((M, 3), np.nan)
@@ -196,9 +196,9 @@ class BandFit:
 def _frame(u: F64) -> tuple[F64, F64]:
     """(..., 3) unit vectors -> two unit vectors completing a right-handed frame."""
     helper = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    e1 = _cross(u, helper)
+    e1 = cross(u, helper)
     e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, _cross(u, e1)
+    return e1, cross(u, e1)
 
 
 class _Problem:
@@ -449,7 +449,7 @@ class _Problem:
         perp = _dot(Xc, Tc)[:, None] * Tc - Xc
         d = np.sqrt(_dot(perp, perp))
         n0 = perp / np.maximum(d, 1e-12)[:, None]
-        n1 = _cross(Tc, n0)
+        n1 = cross(Tc, n0)
         arc = self._cur_arc
         same_side = np.where(self.cur_in * _dot(Xc, Tc) <= 0, 1.0, -1.0)
         # A band standing proud of the body ends in a step: a camera on the
@@ -675,16 +675,16 @@ class _Problem:
         omega, e = self._rates(x)
         J = np.empty((len(ci), _N_PAR))
         J[:, 0:3] = gw
-        dxg = _cross(Xw - c[pm], gw)
+        dxg = cross(Xw - c[pm], gw)
         J[:, 3] = _dot(omega[pm, 0], dxg)
         J[:, 4] = _dot(omega[pm, 1], dxg)
         ratio = self.cur_k[ci]
         a = ratio * h[pm]
         Ta = cur["Tw"][ci]
-        rel = _cross(Xw - cur["Xw"][ci], gw)
+        rel = cross(Xw - cur["Xw"][ci], gw)
         # Per curve and per marker, then per point: the same products, fewer of them.
-        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(_cross(cur["Tw"], bend[self.cur_m])[ci], rel))
-        ue = _cross(u[:, None, :], e)[pm]  # (N, 2, 3)
+        J[:, 5] = ratio * (_dot(gw, Ta) + _dot(cross(cur["Tw"], bend[self.cur_m])[ci], rel))
+        ue = cross(u[:, None, :], e)[pm]  # (N, 2, 3)
         J[:, 6:8] = 0.5 * (a * a)[:, None] * np.einsum("nd,njd->nj", gw, e[pm]) + a[:, None] * \
             np.einsum("njd,nd->nj", ue, rel)
         out = X - cur["Xc"][ci]
@@ -727,23 +727,11 @@ class _Problem:
         omega = []
         for t in (self.t1, self.t2):
             du = (t - _dot(t, u)[:, None] * u) / norm
-            omega.append(_cross(u, du))
+            omega.append(cross(u, du))
         return np.stack(omega, axis=1), np.stack([e1, e2], axis=1)
 
     def solution(self, x: F64) -> tuple[F64, F64, F64, F64, F64]:
         return self._markers(x)
-
-
-def _cross(a: F64, b: F64) -> F64:
-    """Cross product over the last axis (np.cross is slow on small arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    c0 = a1 * b2 - a2 * b1
-    out = np.empty((*c0.shape, 3))
-    out[..., 0] = c0
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
 
 
 _EPS = float(np.finfo(np.float64).eps)
@@ -766,7 +754,7 @@ def _frame_about(u: F64, t1: F64) -> tuple[F64, F64]:
     """A frame perpendicular to ``u`` whose first vector follows the reference ``t1``."""
     e1 = t1 - _dot(t1, u)[..., None] * u
     e1 = e1 / np.sqrt(_dot(e1, e1))[..., None]
-    return e1, _cross(u, e1)
+    return e1, cross(u, e1)
 
 
 def _px_scale(camera: Camera, q: F64) -> F64:
@@ -928,7 +916,7 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
         C = C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
         # The axis moves by omega_j x u per unit of its parameter j.
-        G = np.column_stack([_cross(omega[m, 0], u[m]), _cross(omega[m, 1], u[m])])
+        G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
         out.append((C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2, G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2,
                     float(C[_R, _R]) * _SIGMA_SCALE_POSITION**2))
     return out

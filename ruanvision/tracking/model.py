@@ -121,7 +121,7 @@ def near_arc_frame(centre_cam: F64, axis_cam: F64, radius_mm: F64) -> tuple[F64,
     perp = to_eye - np.einsum("ij,ij->i", to_eye, u)[:, None] * u
     d = np.linalg.norm(perp, axis=1)
     n0 = perp / np.maximum(d, 1e-12)[:, None]
-    n1 = np.cross(u, n0)
+    n1 = cross(u, n0)
     # A camera inside the cylinder (d < r) sees no silhouette: clip to a half circle.
     beta = np.arccos(np.clip(np.asarray(radius_mm) / np.maximum(d, 1e-12), 0.0, 1.0))
     return n0, n1, beta
@@ -174,6 +174,18 @@ def band_box_px(camera: Camera, centre_mm: object, axis: object, radius_mm: floa
     return boxes[0]
 
 
+def cross(a: F64, b: F64) -> F64:
+    """Cross product over the last axis (np.cross is slow on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0 = a1 * b2 - a2 * b1
+    out = np.empty((*c0.shape, 3))
+    out[..., 0] = c0
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def band_boxes_px(camera: Camera, centres_mm: F64, axes: F64, radii_mm: object,
                   half_widths_mm: object) -> tuple[F64, F64]:
     """Pixel bounds (M, 4) [x0, y0, x1, y1] of M bands' whole slices, and their
@@ -186,9 +198,9 @@ def band_boxes_px(camera: Camera, centres_mm: F64, axes: F64, radii_mm: object,
     r = np.asarray(radii_mm, dtype=np.float64).reshape(M, 1, 1)
     h = np.asarray(half_widths_mm, dtype=np.float64).reshape(M, 1, 1)
     helper = np.where(np.abs(u[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(u, helper)
+    e1 = cross(u, helper)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(u, e1)
+    e2 = cross(u, e1)
     ring = r * (_COS16[None, :, None] * e1[:, None] + _SIN16[None, :, None] * e2[:, None])
     pts = np.concatenate([c[:, None] - h * u[:, None] + ring, c[:, None] + h * u[:, None] + ring,
                           c[:, None]], axis=1)  # (M, 33, 3)

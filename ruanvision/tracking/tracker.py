@@ -30,7 +30,7 @@ from ..settings import TrackerSettings
 from .associate import Association, Hypothesis, associate
 from .detect import BandDetection, ViewDetections, colour_groups, detect_view
 from .fuse import BandFit, ViewEdges, axis_from_planes, refine_bands, triangulate_centres
-from .model import band_boxes_px, marker_models, reach_regions
+from .model import band_boxes_px, cross, marker_models, reach_regions
 
 _NAN3 = np.full(3, np.nan)
 # How far past the rig's diameter tolerance a fitted band's radius may be (mm):
@@ -581,12 +581,12 @@ def _carry(last: _Last, linear_mm: F64, linear_axis: F64,
     if not (np.linalg.norm(shift) < max_move_mm and cos > math.cos(math.radians(20.0))):
         return None
     # The rotation taking the old linear axis to the new one, applied to the fit's axis.
-    k = np.cross(last.linear_axis, linear_axis)
+    k = cross(last.linear_axis, linear_axis)
     sin = float(np.linalg.norm(k))
     u = last.axis.copy()
     if sin > 1e-12:
         k /= sin
-        u = u * cos + np.cross(k, u) * sin + k * np.dot(k, u) * (1.0 - cos)
+        u = u * cos + cross(k, u) * sin + k * np.dot(k, u) * (1.0 - cos)
     return last.centre_mm + shift, u / np.linalg.norm(u)
 
 
