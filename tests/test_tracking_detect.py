@@ -92,6 +92,36 @@ def test_edges_land_on_the_bands_true_outline(sim_rig, scene, setup):
             assert det.edge_group is not None and len(det.edge_group) == len(det.edge_kind)
 
 
+def test_a_coloured_object_just_beyond_the_bodys_silhouette_is_not_taken_for_the_body(sim_rig, scene, setup):
+    """A cable or tape of a saturated colour standing just beyond the body's silhouette
+    (behind it, seen beside it): the step from the body to the backdrop is then the
+    object's outer edge, a few pixels out. The body's silhouette points there are left
+    out rather than placed on it, and the others stay on the body's outline."""
+    cams, groups = setup
+    mats = marker_material_mm(sim_rig)
+    cam = cams[0]
+    i, m = 0, sim_rig.markers[0]
+    clean = detect_view(scene.images[cam.name], cam, groups, sim_rig.tracker)
+    det = band_near(clean, cam, i, scene.positions_mm[i])
+    body = det.edge_points_px[det.edge_kind == BODY_TOP]
+    # The body's silhouette above the band on the image's left: paint a blue stripe
+    # 5 px wide just beyond it, over those rows and a few more.
+    left = body[body[:, 0] < det.centre_px[0]]
+    assert len(left) >= 3
+    image = scene.images[cam.name].copy()
+    x_edge = int(np.floor(left[:, 0].min()))
+    y0, y1 = int(left[:, 1].min()) - 6, int(left[:, 1].max()) + 7
+    image[y0:y1, x_edge - 5:x_edge] = (225, 80, 30)  # BGR, saturated blue
+    det2 = band_near(detect_view(image, cam, groups, sim_rig.tracker), cam, i, scene.positions_mm[i])
+    body2 = det2.edge_points_px[det2.edge_kind == BODY_TOP]
+    above = true_outline_px(cam, scene.shape, mats[i] - m.width_mm, 2.0 * m.width_mm, 15.0)
+    d = signed_distance_px(body2, above)
+    assert len(body2) >= 3
+    # None of them is on the stripe's outer edge, 5 px out: each stays on the outline.
+    assert np.abs(d).max() < 1.0, d
+    assert (body2[:, 0] < det2.centre_px[0]).sum() < len(left)  # the stripe's side lost its points
+
+
 def test_a_shaded_band_end_is_found_where_it_meets_a_brighter_backdrop(sim_rig, setup):
     """A key light from the side, little ambient light and a backdrop brighter than the
     shaded limb: the far end of each band in the front view fades toward its limb, where

@@ -42,6 +42,10 @@ from .model import BODY_BOTTOM, BODY_TOP, BOTTOM, SIDE, TOP, MarkerModel, Reach
 _SAMPLE_PX = 0.5  # step along a profile
 _LEVEL_PX = 2.0  # where a profile's inside and outside levels are read, from the edge
 _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short)
+# The most saturated (HSV, 0-1) the body's silhouette may be just inside it: the
+# band colours' least (tracker.min_saturation's default); body, discs and backdrop are greyer.
+_MAX_GREY_SATURATION = 0.35
+_MIN_COLOUR_LEVELS = 30.0  # and by at least this many levels (0-255) between its channels
 _HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
 # sRGB levels -> linear light (0-255): a camera's optics and pixels mix light
 # linearly and the sRGB encoding comes after, so an edge's blurred step is
@@ -655,7 +659,15 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     rr = np.arange(len(pos))
     contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
     pale = np.abs(chroma[:, : max(2, j0 - 2 * k)]).max(axis=1) < 0.35 * abs(band_level)
-    ok = (inside_crop & pale & np.isfinite(pos) & (contrast > np.maximum(10.0, 0.4 * lit_step))
+    # The step is the body's only where the body is what lies inside it: grey
+    # (lit or shaded), not a coloured object standing just beyond the body's
+    # silhouette (a cable or tape behind it), whose own outer edge would read
+    # as the body's, several pixels out.
+    # (A dark limb's few levels of noise and JPEG tint are no colour.)
+    inner = bgr[rr, pi - k]
+    top_level = inner.max(axis=1)
+    grey = (top_level - inner.min(axis=1)) < np.maximum(_MAX_GREY_SATURATION * top_level, _MIN_COLOUR_LEVELS)
+    ok = (inside_crop & pale & grey & np.isfinite(pos) & (contrast > np.maximum(10.0, 0.4 * lit_step))
           & (np.abs(pos - j0) * _SAMPLE_PX < 0.15 * length + 3.0))
     dist = pos * _SAMPLE_PX + sl[0]
     pts = st0[ok] + dist[ok, None] * dr[ok]
