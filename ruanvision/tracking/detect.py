@@ -657,14 +657,14 @@ def _body_silhouettes(field: np.ndarray, origin: F64, centre0: F64,
     pos = _colour_steps(_norm3(rate), at, k, k, rate_l, lin_reach)
     pi = _clip(np.round(_nan_to_zero(pos)).astype(np.int64), k, S - 1 - k)
     rr = np.arange(len(pos))
-    contrast = _norm3(bgr[rr, pi - k] - bgr[rr, pi + k])
+    inner = bgr[rr, pi - k]  # (P, 3) the colour 2 px inside the step
+    contrast = _norm3(inner - bgr[rr, pi + k])
     pale = np.abs(chroma[:, : max(2, j0 - 2 * k)]).max(axis=1) < 0.35 * abs(band_level)
     # The step is the body's only where the body is what lies inside it: grey
     # (lit or shaded), not a coloured object standing just beyond the body's
     # silhouette (a cable or tape behind it), whose own outer edge would read
     # as the body's, several pixels out.
     # (A dark limb's few levels of noise and JPEG tint are no colour.)
-    inner = bgr[rr, pi - k]
     top_level = inner.max(axis=1)
     grey = (top_level - inner.min(axis=1)) < np.maximum(_MAX_GREY_SATURATION * top_level, _MIN_COLOUR_LEVELS)
     ok = (inside_crop & pale & grey & np.isfinite(pos) & (contrast > np.maximum(10.0, 0.4 * lit_step))
