@@ -287,8 +287,9 @@ def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypa
     centre, axis = np.array([6.0, -4.0, 95.0]), unit([0.2, -0.1, 1.0])
     edges = [[synthetic_edges(c, i, centre, axis, 15.0, 3.0) for i, c in enumerate(cams)]]
 
-    def sigmas(shift_px):
+    def sigmas(shift_px, tilt_px=0.0):
         monkeypatch.setattr(fuse, "_RUN_SHIFT_PX", shift_px)
+        monkeypatch.setattr(fuse, "_RUN_TILT_PX", tilt_px)
         fit = refine_bands(cams, [model()], edges, centre[None] + 0.5, axis[None])[0]
         assert fit.rms_px < 0.02
         return np.sqrt(np.diag(fit.position_cov_mm2)), np.sqrt(np.trace(fit.axis_cov))
@@ -300,6 +301,34 @@ def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypa
     assert full[0].min() > 0.005 and full[0].max() < 0.1
     np.testing.assert_allclose(full[0], 2.0 * half[0], rtol=0.05)
     assert full[1] == pytest.approx(2.0 * half[1], rel=0.05)
+    # A run tilted as a whole (one end in, the other out) turns the band: the sigmas
+    # keep that too, in proportion to the tilt, and add to the shifts' in quadrature.
+    t_half, t_full, both = sigmas(0.0, 0.1), sigmas(0.0, 0.2), sigmas(0.2, 0.2)
+    assert t_full[1] > 0.2 * full[1] and t_full[0].min() > 0.005
+    np.testing.assert_allclose(t_full[0], 2.0 * t_half[0], rtol=0.05)
+    assert t_full[1] == pytest.approx(2.0 * t_half[1], rel=0.05)
+    np.testing.assert_allclose(both[0] ** 2, full[0] ** 2 + t_full[0] ** 2, rtol=0.05)
+    assert both[1] ** 2 == pytest.approx(full[1] ** 2 + t_full[1] ** 2, rel=0.05)
+
+
+def test_a_points_place_along_its_run_runs_from_minus_one_to_one():
+    """The run tilt's lever: each point's place along its run, about the run's middle,
+    -1 at its first point's end and +1 at its last's, whatever the run's direction."""
+    import ruanvision.tracking.fuse as fuse
+
+    s = np.linspace(0.0, 1.0, 9)
+    arc = np.column_stack([3.0 + 2.0 * s, 1.0 - 0.5 * s + 0.1 * (s - 0.5) ** 2])  # a slightly curved run
+    line = np.column_stack([-1.0 - 0.2 * s[:5], 2.0 + 0.4 * s[:5]])  # a short one, running the other way
+    q = np.vstack([arc, line])
+    group = np.r_[np.zeros(9, np.int64), np.ones(5, np.int64)]
+    t = fuse._along_runs(q, group)
+    for g in (0, 1):
+        tg = t[group == g]
+        assert np.all(np.diff(tg) > 0), tg
+        assert max(abs(tg[0]), abs(tg[-1])) == pytest.approx(1.0)
+        assert tg[0] < -0.9 and tg[-1] > 0.9
+    np.testing.assert_allclose(t[group == 1], np.linspace(-1.0, 1.0, 5), atol=1e-9)
+    assert fuse._along_runs(np.zeros((0, 2)), np.zeros(0, np.int64)).shape == (0,)
 
 
 def test_a_points_residual_depends_on_the_fit_alone_not_on_where_it_was_measured_before():

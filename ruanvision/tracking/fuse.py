@@ -125,16 +125,20 @@ _BEND_SCALE = 0.02
 # A fit has converged when a step moves the band by less: what is left to the
 # minimum is then a few um and hundredths of a degree, which no image can tell.
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
-# What the fit's own covariance misses, as a scale on its sigmas: measured on
-# the simulator's benchmark scenes with a real rig's deviations (python
-# benchmarks/tracker_accuracy.py --source sim): the scale at which 95 % of the
-# errors fall within 2 sigma, position per axis and axis per component, with
-# the runs' shifts below (the errors' tails are longer than a normal's: scaled
-# to put 68 % within 1 sigma, only 92 % fell within 2, and a paper's error bars
-# are 2-sigma ones). It then puts 73 % within 1 sigma. Checked on the
-# independent Mitsuba scenes, which the benchmark also reports.
-_SIGMA_SCALE_POSITION = 0.95
-_SIGMA_SCALE_AXIS = 0.83
+# What the fit's own covariance misses, as a scale on its sigmas: the scale at
+# which 95 % of the errors fall within 2 sigma, position per axis and axis per
+# component, with the runs' shifts and tilts below (the errors' tails are
+# longer than a normal's: scaled to put 68 % within 1 sigma, only 92 % fell
+# within 2, and a paper's error bars are 2-sigma ones), measured on the
+# benchmark's scenes with a real rig's deviations: the simulator's (python
+# benchmarks/tracker_accuracy.py --source sim) and two sets of Mitsuba's
+# (--source mitsuba --seed 1, and --seed 2 with 24 scenes at 1280x720),
+# pooled. Tested on a third, held out (--seed 3, the same sizes): 67 % within
+# 1 sigma and 92 % within 2. (Measured on the simulator's alone, the scales put
+# only 89 % of the second Mitsuba set's errors within 2 sigma, and 88 % of the
+# third's: their axes' sigmas were too small.)
+_SIGMA_SCALE_POSITION = 0.86
+_SIGMA_SCALE_AXIS = 0.81
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
@@ -143,9 +147,15 @@ _SIGMA_SCALE_AXIS = 0.83
 # residual is 0.3-0.5 px RMS (0.33 and 0.46 for the top and bottom edges, 0.50
 # for the silhouettes); the sigmas, scaled to put 68 % of the errors within 1
 # sigma, put about as many within 2 for any value from 0 to 0.4 px (91.5-92.0 %).
-# 0.3, the smallest run shift measured: with 0.2, the Mitsuba scenes' axis
-# sigmas were too small (86 % of their errors within 2 sigma; now 89 %).
+# 0.3, the smallest run shift measured: with 0.2, the first Mitsuba set's axis
+# sigmas were too small (86 % of their errors within 2 sigma).
 _RUN_SHIFT_PX = 0.3
+# And how far a run may be tilted as a whole (px at its ends, 1 sigma, each
+# run independently). At the truth, the runs along the band's edges tilt by
+# 0.17-0.19 px at their ends (RMS, their points' own scatter taken out) on the
+# simulator's JPEG frames and on the first Mitsuba set's alike; such a tilt
+# turns the band, and the axis's sigmas missed it.
+_RUN_TILT_PX = 0.2
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
 _DIAG = np.diag_indices(_N_PAR)
@@ -324,6 +334,7 @@ class _Problem:
         # by its own scatter once the fit has settled (:meth:`weigh_runs`).
         raw_group = np.concatenate(grps) if grps else np.zeros(0, np.int64)
         _, self.pt_group = np.unique(raw_group, return_inverse=True)
+        self.pt_along = _along_runs(self.q, self.pt_group)
         # A point's residual is scaled by how sharply its edge steps (its weight
         # the square of that) and by its run's weight; raw_residuals undoes both.
         self.pt_step = np.concatenate(stps) if stps else np.zeros(0)
@@ -851,19 +862,47 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
     return out
 
 
+def _along_runs(q: F64, group: np.ndarray) -> F64:
+    """(N,) each point's place along its run, from -1 at one end to +1 at the
+    other: along the line from the run's first point to its last, about the
+    run's mean (a run's points are listed in order along its edge)."""
+    n = len(group)
+    if n == 0:
+        return np.zeros(0)
+    order = None
+    g = group
+    if not bool(np.all(g[1:] >= g[:-1])):  # (the fit's runs are numbered in order)
+        order = np.argsort(g, kind="stable")
+        g, q = g[order], q[order]
+    brk = np.flatnonzero(g[1:] != g[:-1]) + 1
+    starts = np.concatenate(([0], brk))
+    ends = np.concatenate((brk, [n]))
+    d = q[ends - 1] - q[starts]
+    d /= np.maximum(np.sqrt(_dot(d, d)), 1e-12)[:, None]
+    count = ends - starts
+    run = np.repeat(np.arange(len(starts)), count)
+    s = _dot(q - (np.add.reduceat(q, starts, axis=0) / count[:, None])[run], d[run])
+    t = s / np.maximum(np.maximum.reduceat(np.abs(s), starts), 1e-12)[run]
+    if order is None:
+        return t
+    out = np.empty(n)
+    out[order] = t
+    return out
+
+
 def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
     """Per marker: the 1-sigma covariance of its centre (3, 3) mm^2, of its
     unit axis (3, 3) and the variance of its radius, at the solution ``x``.
 
-    Three parts, added: the normal matrix of the Huber-weighted fit (priors
+    Four parts, added: the normal matrix of the Huber-weighted fit (priors
     included) inverted and scaled by the weighted residual variance, inflated
     by what the residuals' correlation between neighbours along each edge
     implies for an AR(1) sequence, (1 + rho) / (1 - rho) (blur and compression
     blocks run along an edge); the cluster-robust ("sandwich") covariance
     with each run of points as a cluster (a whole edge may be off); and each
-    run shifted as a whole by _RUN_SHIFT_PX, independently (what the fit
-    follows, so that no residual shows it). Then scaled by constants measured
-    on the benchmark (_SIGMA_SCALE_*).
+    run shifted as a whole by _RUN_SHIFT_PX and tilted by _RUN_TILT_PX at its
+    ends, independently (what the fit follows, so that no residual shows it).
+    Then scaled by constants measured on the benchmark (_SIGMA_SCALE_*).
     """
     r = prob.residuals(x)
     J, _ = prob.local_jacobian(x)
@@ -911,10 +950,15 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         member = np.zeros((int(inv.max()) + 1 if len(inv) else 0, len(inv)))
         member[inv, np.arange(len(inv))] = 1.0
         nG = int(np.count_nonzero(member.any(axis=1)))
-        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (wm[kept] * f)[:, None]])
-        S, S_shift = sums[:, :_N_PAR], sums[:, _N_PAR:]
+        # And tilted as a whole by _RUN_TILT_PX at its ends (by t times it along
+        # the run, t from -1 to 1).
+        fk = (wm[kept] * f)[:, None]
+        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * fk,
+                                   Jk * (fk * prob.pt_along[sl][kept][:, None])])
+        S, S_shift, S_tilt = sums[:, :_N_PAR], sums[:, _N_PAR:2 * _N_PAR], sums[:, 2 * _N_PAR:]
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
-        C = C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
+        C = (C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
+             + _RUN_TILT_PX**2 * (Hi @ (S_tilt.T @ S_tilt) @ Hi))
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
         out.append((C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2, G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2,
