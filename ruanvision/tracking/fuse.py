@@ -125,20 +125,24 @@ _BEND_SCALE = 0.02
 # A fit has converged when a step moves the band by less: what is left to the
 # minimum is then a few um and hundredths of a degree, which no image can tell.
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
-# What the fit's own covariance misses, as a scale on its sigmas: the scale at
-# which 95 % of the errors fall within 2 sigma, position per axis and axis per
-# component, with the runs' shifts and tilts below (the errors' tails are
-# longer than a normal's: scaled to put 68 % within 1 sigma, only 92 % fell
-# within 2, and a paper's error bars are 2-sigma ones), measured on the
-# benchmark's scenes with a real rig's deviations: the simulator's (python
-# benchmarks/tracker_accuracy.py --source sim) and two sets of Mitsuba's
-# (--source mitsuba --seed 1, and --seed 2 with 24 scenes at 1280x720),
-# pooled. Tested on a third, held out (--seed 3, the same sizes): 67 % within
-# 1 sigma and 92 % within 2. (Measured on the simulator's alone, the scales put
-# only 89 % of the second Mitsuba set's errors within 2 sigma, and 88 % of the
-# third's: their axes' sigmas were too small.)
-_SIGMA_SCALE_POSITION = 0.86
-_SIGMA_SCALE_AXIS = 0.81
+# What the fit's own covariance misses, as a scale on its sigmas, with the
+# runs' shifts and tilts below: measured on the benchmark's scenes with a real
+# rig's deviations, the simulator's (python benchmarks/tracker_accuracy.py
+# --source sim) and two sets of Mitsuba's (--source mitsuba --seed 1, and
+# --seed 2 with 24 scenes at 1280x720), pooled. The scales at which 95 % of
+# their errors fall within 2 sigma, position per axis and axis per component
+# (the errors' tails are longer than a normal's: scaled to put 68 % within 1
+# sigma, only 92 % fell within 2, and a paper's error bars are 2-sigma ones),
+# 0.86 and 0.81, put 75.8 % of the simulator's within 1 sigma, over the 75 %
+# the benchmark allows; 0.83 and 0.82 keep every set in range (74.5 / 95.5 %,
+# 69.6 / 95.2 % and 69.3 / 93.3 % within 1 / 2 sigma; pooled, 94.5 % of the
+# positions' and 95.3 % of the axes' errors within 2). Tested on a third
+# Mitsuba set, held out (--seed 3, the same sizes): 66 / 92 %. (Measured on
+# the simulator's alone, the scales put only 89 % of the second Mitsuba set's
+# errors within 2 sigma, and 88 % of the third's: their axes' sigmas were too
+# small.)
+_SIGMA_SCALE_POSITION = 0.83
+_SIGMA_SCALE_AXIS = 0.82
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
