@@ -833,11 +833,9 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # fitted; measured on both benchmark sources, linear light there gave no
     # better positions and worse axes). The silhouettes are placed in linear
     # light in both (see below).
-    crop_l = None
     top_l, bot_l = top, bot
     if not blurred:
-        crop_l = _SRGB_TO_LINEAR[crop]
-        prof_l = _sample_grid(cv2.transform(crop_l, chroma_m), grid)
+        prof_l = _sample_grid(cv2.transform(cv2.LUT(crop, _SRGB_TO_LINEAR), chroma_m), grid)
         top_l = _edge(prof_l, np.maximum(first, 0), +1)[0] * _SAMPLE_PX + s[0]
         bot_l = _edge(prof_l, np.maximum(last, 0), -1)[0] * _SAMPLE_PX + s[0]
         # (NaN compares False: the levels' crossing stays.)
