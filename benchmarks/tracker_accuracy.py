@@ -70,7 +70,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Iterator  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -306,6 +306,22 @@ def _print_missed(rows: list[dict], at: str) -> None:
             print(f"  missed at {at}: {r['label']} {r['marker']}: {r['reason']}")
 
 
+def _sweep(name: str, sources: list[str], one: Callable[[str], bool]) -> bool:
+    """Run a sweep's ``one(source)`` (which prints its rows and returns whether its
+    targets are met) for each source, and print the sweep's verdict and time; a
+    source that cannot run (Mitsuba not installed) fails it."""
+    ok = True
+    t0 = time.perf_counter()
+    for source in sources:
+        if source == "mitsuba" and not _mitsuba_installed():
+            ok = False
+            continue
+        print(f"\n{source}:")
+        ok &= one(source)
+    print(f"\n{name} targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
+    return ok
+
+
 def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]], sources: list[str],
                  offsets: list[float]) -> bool:
     """The issue's target for a radius the rig does not know: the position error grows
@@ -317,13 +333,8 @@ def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int
     print(f"{base.name}: radius sweep {', '.join(f'{d:+g}' for d in offsets)} mm (body diameter off by twice "
           f"that, rings {thickness:g} mm proud: the rig's ring_thickness_mm); sources {', '.join(sources)}; "
           f"sizes {', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
-    ok = True
-    t0 = time.perf_counter()
-    for source in sources:
-        if source == "mitsuba" and not _mitsuba_installed():
-            ok = False
-            continue
-        print(f"\n{source}:")
+
+    def one(source: str) -> bool:
         rows_of = {d: _variant_rows(args, base, sizes, source, radius_off_mm=d) for d in offsets}
         stats = {d: report(f"radius {d:+.2f} mm", rows, False) for d, rows in rows_of.items()}
         for d, rows in rows_of.items():
@@ -338,9 +349,9 @@ def radius_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int
         print(f"  {source}: position error grows by at most {worst:+.3f} mm per mm of radius error "
               f"(target <= 0.10): {'met' if met else 'NOT met'}; every ring found, none wrong: "
               f"{'yes' if all_found else 'no'}")
-        ok &= met and all_found
-    print(f"\nradius sweep targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
-    return ok
+        return met and all_found
+
+    return _sweep("radius sweep", sources, one)
 
 
 _BLUR_FLOOR_PX = 0.1  # a blur too small to matter, rendered afresh: the comparison's floor
@@ -366,13 +377,8 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
     print(f"{base.name}: motion blur sweep {', '.join(f'{b:g}' for b in blurs)} px ({_BLUR_FLOOR_PX:g}: "
           f"the floor); sources {', '.join(sources)}; sizes {', '.join(f'{w}x{h}' for w, h in sizes)}; "
           "one thread")
-    ok = True
-    t0 = time.perf_counter()
-    for source in sources:
-        if source == "mitsuba" and not _mitsuba_installed():
-            ok = False
-            continue
-        print(f"\n{source}:")
+
+    def one(source: str) -> bool:
         found_at: dict[float, dict[tuple[str, str], np.ndarray]] = {}
         met = True
         floor = math.nan
@@ -401,9 +407,9 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
             met &= bool(shift) and bool(np.all(np.abs(bias) <= 0.03))
         print(f"  {source}: every ring found, none wrong, the centres' mean movement (the bias) under "
               f"0.03 mm on every axis: {'met' if met else 'NOT met'}")
-        ok &= met
-    print(f"\nblur sweep targets: {'met' if ok else 'NOT met'} ({time.perf_counter() - t0:.0f} s)")
-    return ok
+        return met
+
+    return _sweep("blur sweep", sources, one)
 
 
 def main() -> None:
