@@ -338,7 +338,6 @@ class _Problem:
         # by its own scatter once the fit has settled (:meth:`weigh_runs`).
         raw_group = np.concatenate(grps) if grps else np.zeros(0, np.int64)
         _, self.pt_group = np.unique(raw_group, return_inverse=True)
-        self.pt_along = _along_runs(self.q, self.pt_group)
         # A point's residual is scaled by how sharply its edge steps (its weight
         # the square of that) and by its run's weight; raw_residuals undoes both.
         self.pt_step = np.concatenate(stps) if stps else np.zeros(0)
@@ -914,6 +913,7 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
     w = np.where(prob.active, np.where(a <= _HUBER_PX, 1.0, _HUBER_PX / np.maximum(a, 1e-12)), 0.0)
     _, u, _, _, _ = prob.solution(x)
     omega, _ = prob._rates(x)
+    along = _along_runs(prob.q, prob.pt_group)  # each point's place along its run, for the tilts
     nan3 = np.full((3, 3), np.nan)
     out: list[tuple[F64, F64, float]] = []
     for m, sl in enumerate(prob.slices):
@@ -958,7 +958,7 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         # the run, t from -1 to 1).
         fk = (wm[kept] * f)[:, None]
         sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * fk,
-                                   Jk * (fk * prob.pt_along[sl][kept][:, None])])
+                                   Jk * (fk * along[sl][kept][:, None])])
         S, S_shift, S_tilt = sums[:, :_N_PAR], sums[:, _N_PAR:2 * _N_PAR], sums[:, 2 * _N_PAR:]
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
         C = (C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
