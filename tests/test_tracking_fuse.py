@@ -287,9 +287,10 @@ def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypa
     centre, axis = np.array([6.0, -4.0, 95.0]), unit([0.2, -0.1, 1.0])
     edges = [[synthetic_edges(c, i, centre, axis, 15.0, 3.0) for i, c in enumerate(cams)]]
 
-    def sigmas(shift_px, tilt_px=0.0):
+    def sigmas(shift_px, tilt_px=0.0, bow_px=0.0):
         monkeypatch.setattr(fuse, "_RUN_SHIFT_PX", shift_px)
         monkeypatch.setattr(fuse, "_RUN_TILT_PX", tilt_px)
+        monkeypatch.setattr(fuse, "_RUN_BOW_PX", bow_px)
         fit = refine_bands(cams, [model()], edges, centre[None] + 0.5, axis[None])[0]
         assert fit.rms_px < 0.02
         return np.sqrt(np.diag(fit.position_cov_mm2)), np.sqrt(np.trace(fit.axis_cov))
@@ -309,6 +310,54 @@ def test_each_run_may_be_shifted_as_a_whole_so_exact_edges_keep_a_sigma(monkeypa
     assert t_full[1] == pytest.approx(2.0 * t_half[1], rel=0.05)
     np.testing.assert_allclose(both[0] ** 2, full[0] ** 2 + t_full[0] ** 2, rtol=0.05)
     assert both[1] ** 2 == pytest.approx(full[1] ** 2 + t_full[1] ** 2, rel=0.05)
+    # And bowed (ends one way, middle the other): likewise, in proportion, in quadrature.
+    b_half, b_full = sigmas(0.0, 0.0, 0.1), sigmas(0.0, 0.0, 0.2)
+    all3 = sigmas(0.2, 0.2, 0.2)
+    assert b_full[0].min() > 0.002 and b_full[1] > 0.1 * full[1]
+    np.testing.assert_allclose(b_full[0], 2.0 * b_half[0], rtol=0.05)
+    assert b_full[1] == pytest.approx(2.0 * b_half[1], rel=0.05)
+    np.testing.assert_allclose(all3[0] ** 2, both[0] ** 2 + b_full[0] ** 2, rtol=0.05)
+
+
+def test_a_bodys_silhouettes_are_shifted_by_their_own_size(monkeypatch):
+    """The body's silhouettes beyond the band sit further off as a whole than the band's
+    edges (a shaded limb fades into a dark backdrop): their runs count with
+    _BODY_SHIFT_PX, the band's with _RUN_SHIFT_PX."""
+    import dataclasses
+
+    import ruanvision.tracking.fuse as fuse
+    from ruanvision.tracking.model import BODY_TOP
+
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis, h = np.array([6.0, -4.0, 95.0]), unit([0.2, -0.1, 1.0]), 3.0
+    edges = []
+    for v, cam in enumerate(cams):
+        band = synthetic_edges(cam, v, centre, axis, 15.0, h)
+        # The body's silhouettes 1.3-2.3 half-widths before the band's centre: the
+        # generators of a longer slice of the same tube (the body is flush here).
+        cur = band_curves_mm(cam, centre, axis, 15.0, 2.3 * h)
+        along = (np.r_[cur["side_a"], cur["side_b"]] - centre) @ axis
+        body = np.r_[cur["side_a"], cur["side_b"]][(along > -2.3 * h) & (along < -1.3 * h)]
+        assert len(body) >= 8
+        edges.append(dataclasses.replace(band, points_px=np.vstack([band.points_px, cam.project(body)]),
+                                         kinds=np.r_[band.kinds, np.full(len(body), BODY_TOP, np.int8)]))
+
+    monkeypatch.setattr(fuse, "_RUN_TILT_PX", 0.0)
+    monkeypatch.setattr(fuse, "_RUN_BOW_PX", 0.0)
+
+    def sigmas(run_px, body_px):
+        monkeypatch.setattr(fuse, "_RUN_SHIFT_PX", run_px)
+        monkeypatch.setattr(fuse, "_BODY_SHIFT_PX", body_px)
+        fit = refine_bands(cams, [model()], [edges], centre[None] + 0.5, axis[None])[0]
+        assert fit.rms_px < 0.02
+        return np.sqrt(np.diag(fit.position_cov_mm2))
+
+    none, band_only = sigmas(0.0, 0.0), sigmas(0.3, 0.0)
+    body_half, body_full, both = sigmas(0.0, 0.25), sigmas(0.0, 0.5), sigmas(0.3, 0.5)
+    # The body's runs alone leave a sigma, in proportion to their shift.
+    assert body_full.max() > 0.005 and np.all(body_full > 10.0 * none)
+    np.testing.assert_allclose(body_full, 2.0 * body_half, rtol=0.05)
+    np.testing.assert_allclose(both ** 2, band_only ** 2 + body_full ** 2, rtol=0.05)
 
 
 def test_a_points_place_along_its_run_runs_from_minus_one_to_one():

@@ -126,23 +126,23 @@ _BEND_SCALE = 0.02
 # minimum is then a few um and hundredths of a degree, which no image can tell.
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # What the fit's own covariance misses, as a scale on its sigmas, with the
-# runs' shifts and tilts below: measured on the benchmark's scenes with a real
-# rig's deviations, the simulator's (python benchmarks/tracker_accuracy.py
-# --source sim) and two sets of Mitsuba's (--source mitsuba --seed 1, and
-# --seed 2 with 24 scenes at 1280x720), pooled. The scales at which 95 % of
-# their errors fall within 2 sigma, position per axis and axis per component
+# runs' shifts, tilts and bows below: measured on the benchmark's scenes with
+# a real rig's deviations, the simulator's (python benchmarks/tracker_accuracy.py
+# --source sim) and three sets of Mitsuba's (--source mitsuba --seed 1, and
+# --seed 2 and 3 with 24 scenes at 1280x720), pooled: the scales at which 95 %
+# of their errors fall within 2 sigma, position per axis and axis per component
 # (the errors' tails are longer than a normal's: scaled to put 68 % within 1
-# sigma, only 92 % fell within 2, and a paper's error bars are 2-sigma ones),
-# 0.86 and 0.81, put 75.8 % of the simulator's within 1 sigma, over the 75 %
-# the benchmark allows; 0.83 and 0.82 keep every set in range (74.5 / 95.5 %,
-# 69.6 / 95.2 % and 69.3 / 93.3 % within 1 / 2 sigma; pooled, 94.5 % of the
-# positions' and 95.3 % of the axes' errors within 2). Tested on a third
-# Mitsuba set, held out (--seed 3, the same sizes): 66 / 92 %. (Measured on
-# the simulator's alone, the scales put only 89 % of the second Mitsuba set's
-# errors within 2 sigma, and 88 % of the third's: their axes' sigmas were too
-# small.)
-_SIGMA_SCALE_POSITION = 0.83
-_SIGMA_SCALE_AXIS = 0.82
+# sigma, only 92 % fell within 2, and a paper's error bars are 2-sigma ones).
+# Per set, 77.5 / 95.7 % (the simulator's), 73.0 / 96.1 %, 70.7 / 95.1 % and
+# 68.3 / 93.1 % within 1 / 2 sigma: no one scale puts the simulator's under 75 %
+# within 1 sigma and the third Mitsuba set's over 93 % within 2 (the
+# simulator's axes are the better for their sigmas: 84 % within 1), and the
+# independent renderer's sets stand for a real rig. Tested on a fourth Mitsuba
+# set, held out (--seed 4, the same sizes): 73.0 / 94.8 %. (Measured on the
+# simulator's alone, the scales put only 92.8 and 91.1 % of the second and
+# third Mitsuba sets' errors within 2 sigma: their axes' sigmas were too small.)
+_SIGMA_SCALE_POSITION = 0.77
+_SIGMA_SCALE_AXIS = 0.73
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
@@ -160,6 +160,17 @@ _RUN_SHIFT_PX = 0.3
 # simulator's JPEG frames and on the first Mitsuba set's alike; such a tilt
 # turns the band, and the axis's sigmas missed it.
 _RUN_TILT_PX = 0.2
+# And bowed (px at its ends against its middle, 1 sigma): at the truth, a band
+# edge's run bows by 0.17-0.19 px (Legendre's P2, its points' own scatter taken
+# out) on the simulator and on the first Mitsuba set, as much as it tilts; a
+# bowed arc moves an ellipse seen without its silhouettes (a steeply tilted
+# band's) sideways.
+_RUN_BOW_PX = 0.2
+# A body's silhouette beyond the band (runs of a few points) sits further off as
+# a whole than the band's edges: at the truth its runs' means are 0.4 px RMS on
+# the simulator's JPEG frames and 0.48 px on Mitsuba's (runs within 2 px), the
+# band's edges' 0.24-0.35 px. A limb shaded into a dark backdrop ends inside it.
+_BODY_SHIFT_PX = 0.5
 # Edge points further off the model than this (px) count linearly, not squared.
 _HUBER_PX = 0.3
 _DIAG = np.diag_indices(_N_PAR)
@@ -903,9 +914,11 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
     implies for an AR(1) sequence, (1 + rho) / (1 - rho) (blur and compression
     blocks run along an edge); the cluster-robust ("sandwich") covariance
     with each run of points as a cluster (a whole edge may be off); and each
-    run shifted as a whole by _RUN_SHIFT_PX and tilted by _RUN_TILT_PX at its
-    ends, independently (what the fit follows, so that no residual shows it).
-    Then scaled by constants measured on the benchmark (_SIGMA_SCALE_*).
+    run shifted as a whole (by _RUN_SHIFT_PX, a body's silhouette by
+    _BODY_SHIFT_PX), tilted by _RUN_TILT_PX at its ends and bowed by
+    _RUN_BOW_PX, independently (what the fit follows, so that no residual
+    shows it). Then scaled by constants measured on the benchmark
+    (_SIGMA_SCALE_*).
     """
     r = prob.residuals(x)
     J, _ = prob.local_jacobian(x)
@@ -945,9 +958,9 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         # off as a whole (compression blocks, shading, what the model leaves
         # out), which no per-point variance shows.
         grp = prob.pt_group[sl][kept]
-        # And each run shifted as a whole by _RUN_SHIFT_PX (its points' residuals
-        # are their pixel distances times their weights: the shift moves each
-        # by its weight). Both sums per run in one pass.
+        # And each run shifted as a whole by _RUN_SHIFT_PX, or _BODY_SHIFT_PX on
+        # the body (its points' residuals are their pixel distances times their
+        # weights: the shift moves each by its weight). The sums per run in one pass.
         f = (prob.scale[sl] / np.maximum(prob.base_scale[sl], 1e-12))[kept]
         Jk = Jm[kept]
         inv = grp - (grp.min() if len(grp) else 0)  # the marker's runs, numbered from 0
@@ -955,14 +968,19 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         member[inv, np.arange(len(inv))] = 1.0
         nG = int(np.count_nonzero(member.any(axis=1)))
         # And tilted as a whole by _RUN_TILT_PX at its ends (by t times it along
-        # the run, t from -1 to 1).
+        # the run, t from -1 to 1), and bowed by _RUN_BOW_PX (its ends one way by
+        # that much, its middle the other by half: Legendre's P2 in t).
         fk = (wm[kept] * f)[:, None]
-        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * fk,
-                                   Jk * (fk * along[sl][kept][:, None])])
-        S, S_shift, S_tilt = sums[:, :_N_PAR], sums[:, _N_PAR:2 * _N_PAR], sums[:, 2 * _N_PAR:]
+        kind = prob.pt_kind[sl][kept]
+        shift = np.where((kind == BODY_TOP) | (kind == BODY_BOTTOM), _BODY_SHIFT_PX, _RUN_SHIFT_PX)
+        t = along[sl][kept][:, None]
+        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (fk * shift[:, None]),
+                                   Jk * (fk * t), Jk * (fk * (1.5 * t * t - 0.5))])
+        S, S_shift = sums[:, :_N_PAR], sums[:, _N_PAR:2 * _N_PAR]
+        S_tilt, S_bow = sums[:, 2 * _N_PAR:3 * _N_PAR], sums[:, 3 * _N_PAR:]
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
-        C = (C_iid + C_cr + _RUN_SHIFT_PX**2 * (Hi @ (S_shift.T @ S_shift) @ Hi)
-             + _RUN_TILT_PX**2 * (Hi @ (S_tilt.T @ S_tilt) @ Hi))
+        C = (C_iid + C_cr + Hi @ (S_shift.T @ S_shift) @ Hi
+             + Hi @ (_RUN_TILT_PX**2 * (S_tilt.T @ S_tilt) + _RUN_BOW_PX**2 * (S_bow.T @ S_bow)) @ Hi)
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
         out.append((C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2, G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2,
