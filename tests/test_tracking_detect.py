@@ -236,6 +236,62 @@ def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
         assert m.found and np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.1, m.name
 
 
+def _paint_across_bands(scene, cam, view, markers, colour_bgr, weight, half_px=4.0):
+    """The frame with a stripe ``2 half_px`` wide across each band, a tenth of its length
+    off its middle, mixed ``weight`` toward ``colour_bgr``; and the clean detections."""
+    image = scene.images[cam.name].copy()
+    clean = [band_near(view, cam, i, scene.positions_mm[i]) for i in range(markers)]
+    paint = np.array(colour_bgr, dtype=np.float64)
+    for d in clean:
+        along = np.array([d.axis_dir[1], -d.axis_dir[0]])
+        c = d.centre_px + 0.1 * d.length_px * along
+        h, v = half_px * along, (1.5 * d.width_px + 6.0) * d.axis_dir  # the band's arc bends off its line
+        stripe = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillPoly(stripe, [np.array([c - h - v, c + h - v, c + h + v, c - h + v]).astype(np.int32)], 255)
+        image[stripe > 0] = ((1 - weight) * image[stripe > 0] + weight * paint).astype(np.uint8)
+    return image, clean
+
+
+def test_a_band_split_by_a_highlights_white_core_is_joined_again(sim_rig, scene, setup, monkeypatch):
+    """Where glossy tape mirrors a light its colour turns nearly white (here 8 px across
+    each band, 85 % white: too pale to count as the band's colour), and the band's blob
+    falls in two. The two pieces, end to end across the bright gap, are one band again: as
+    long as without the highlight, and the tracker measures every ring as before. Across
+    a grey gap (a cable in front of the band) the pieces stay apart."""
+    import ruanvision.tracking.detect as detect
+
+    cams, groups = setup
+    n = len(sim_rig.markers)
+    images = dict(scene.images)
+
+    def near(view, i, d):
+        return [b.length_px for b in view.candidates[i]
+                if np.linalg.norm(b.centre_px - d.centre_px) < d.length_px]
+
+    for cam in cams:
+        regions = reach_regions(cam, groups)
+        view = detect_view(scene.images[cam.name], cam, groups, sim_rig.tracker, regions=regions)
+        lit, clean = _paint_across_bands(scene, cam, view, n, (255, 255, 255), 0.85)
+        grey, _ = _paint_across_bands(scene, cam, view, n, (120, 120, 120), 1.0)
+        images[cam.name] = lit
+        joined = detect_view(lit, cam, groups, sim_rig.tracker, regions=regions)
+        apart = detect_view(grey, cam, groups, sim_rig.tracker, regions=regions)
+        with monkeypatch.context() as mp:
+            mp.setattr(detect, "_join_split_bands", lambda cands, *args: cands)
+            split = detect_view(lit, cam, groups, sim_rig.tracker, regions=regions)
+        for i, d in enumerate(clean):
+            got = band_near(joined, cam, i, scene.positions_mm[i])
+            assert got.length_px == pytest.approx(d.length_px, rel=0.03), (cam.name, i)
+            # Without joining, the highlight splits the band: its longer piece only.
+            short = near(split, i, d)
+            kept = near(apart, i, d)
+            assert short and max(short) < 0.85 * d.length_px, (cam.name, i, short)
+            assert kept and max(kept) < 0.85 * d.length_px, (cam.name, i, kept)
+    result = Tracker(sim_rig).track(images)
+    for i, m in enumerate(result.markers):
+        assert m.found and np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.1, m.name
+
+
 def test_a_highlight_just_inside_a_bands_end_is_not_its_silhouette():
     """Glossy tape lit from the side shows a highlight close to the band's end, whose edges
     are sharp changes of colour too. The silhouette is looked for from half a pixel inside

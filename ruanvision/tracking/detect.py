@@ -186,7 +186,15 @@ class _Colours:
         self.sv = cv2.bitwise_or(cv2.inRange(hsv, (0, smin, vmin), (255, 255, 255)),
                                  cv2.inRange(hsv, (0, smin // 2, _HIGHLIGHT_VALUE), (255, 255, 255)))
         self.hue = cv2.extractChannel(hsv, 0)
+        self._value: np.ndarray | None = None
         self._body: dict[int, np.ndarray] = {}
+
+    @property
+    def value(self) -> np.ndarray:
+        """The HSV value channel (0-255), extracted once."""
+        if self._value is None:
+            self._value = cv2.extractChannel(self.hsv, 2)
+        return self._value
 
     def around_body(self, band_px: float) -> np.ndarray:
         """uint8 mask of where the pale body is on both sides within about a band's
@@ -1121,6 +1129,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         kept: list[BandDetection] = []  # what the whole frame gave, kept for the next attempt
         full_rejected: list[str] = []
         for roi in attempts:
+            # Where the blobs were found, for joining a band split by a highlight.
+            split_in: tuple[_Colours, int, tuple[int, int]] | None = None
             if isinstance(roi, str):
                 if full is None:
                     small = image if step == 1 else cv2.resize(
@@ -1149,10 +1159,12 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                     cands = sorted(cands + [c for c in more if c.box not in boxes], key=lambda c: -c.area_px)
                 else:
                     cands, n_pixels = _blobs(mask, step, (0, 0), settings.min_area_px)
+                    split_in = (full, step, (0, 0))
             else:
                 x0, y0, x1, y1 = roi
-                cands, n_pixels = _blobs(_Colours(image[y0:y1, x0:x1], settings).mask(group), 1,
-                                         (x0, y0), settings.min_area_px)
+                in_roi = _Colours(image[y0:y1, x0:x1], settings)
+                cands, n_pixels = _blobs(in_roi.mask(group), 1, (x0, y0), settings.min_area_px)
+                split_in = (in_roi, 1, (x0, y0))
                 # A blob on the box's edge may be a band cut by the box: search the frame.
                 if any((c.box[0] <= x0 and x0 > 0) or (c.box[1] <= y0 and y0 > 0)
                        or (c.box[2] >= x1 - 1 and x1 < w_img) or (c.box[3] >= y1 - 1 and y1 < h_img)
@@ -1163,6 +1175,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 inside = [c for c in cands if _within(region.polygon_px, c)]
                 if cands and not inside:
                     rejected.append("its colour only where the markers cannot be")
+                if split_in is not None:
+                    inside = _join_split_bands(inside, *split_in, region)
                 sized = [c for c in inside if _band_sized(region, c)]
                 if inside and not sized:
                     rejected.append("its colour only in blobs too big or too small to be a band")
@@ -1200,6 +1214,84 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         if hint:
             reasons = [r if not r or r.startswith("band cut") else f"{r}; {hint}" for r in reasons]
     return ViewDetections(camera.name, tuple(cands_out), tuple(reasons))
+
+
+def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, offset: tuple[int, int],
+                      reach: Reach) -> list[_Candidate]:
+    """A glossy band's blob split in two by a highlight, joined again.
+
+    Where a band mirrors a light its colour turns nearly white, with too
+    little of its hue left to tell from a pale body, and the band's blob falls
+    in two, each too short for the band (or the shorter one not measured at
+    all). Two blobs are one band when the smaller lies on the larger's centre
+    line (as far as a band's arc bends off it), about as thick as it is, end to
+    end with it across a bright gap (HSV value
+    from _HIGHLIGHT_VALUE: a highlight, not a shadow or the backdrop) of at
+    most a fifth of the shortest band there, and the two together are no
+    longer than the longest band there. colours: the (sub)image the blobs were
+    found in, ``step`` its subsampling and ``offset`` its origin (full-resolution
+    pixels). Largest first, as :func:`_blobs` gives them; the largest eight are
+    paired (the markers and a few more are measured)."""
+    if len(cands) < 2:
+        return cands
+    cands = list(cands)
+    value = colours.value
+    gap_max = 0.2 * reach.min_length_px
+    joined = False
+    i = 0
+    while i < min(len(cands), 8):
+        big = cands[i]
+        rect = cv2.minAreaRect(big.points_px.astype(np.float32))
+        box = cv2.boxPoints(rect).astype(np.float64)
+        e1, e2 = box[1] - box[0], box[2] - box[1]
+        if np.linalg.norm(e1) < np.linalg.norm(e2):
+            e1, e2 = e2, e1
+        d = e1 / max(float(np.linalg.norm(e1)), 1e-9)
+        n = np.array([-d[1], d[0]])
+        c = np.asarray(rect[0], dtype=np.float64)
+        thick = float(np.linalg.norm(e2)) + step
+        a = (big.points_px - c) @ d
+        for j in range(i + 1, min(len(cands), 8)):
+            small = cands[j]
+            rel = small.points_px - c
+            across, along = rel @ n, rel @ d
+            # (A band's image is an arc: away from the larger piece its centre line
+            # bends off, and the smaller piece lies across it at an angle.)
+            off = abs(float(np.mean(across))) - 0.3 * abs(float(np.mean(along)))
+            small_thick = min(cv2.minAreaRect(small.points_px.astype(np.float32))[1]) + step
+            if not (off <= 0.35 * thick and 0.5 * thick <= small_thick <= 1.4 * thick):
+                continue
+            if along.min() > a.max():
+                g0, g1 = float(a.max()), float(along.min())
+            elif along.max() < a.min():
+                g0, g1 = float(along.max()), float(a.min())
+            else:
+                continue
+            total = max(float(a.max()), float(along.max())) - min(float(a.min()), float(along.min())) + step
+            if g1 - g0 > gap_max or total > 1.15 * reach.max_length_px + 4:
+                continue
+            # The gap's brightness along the centre line, in the (sub)image.
+            t = np.linspace(g0, g1, max(3, int((g1 - g0) / step) + 2))[1:-1]
+            pts = (c + t[:, None] * d - np.asarray(offset, dtype=np.float64)) / step
+            ij = np.round(pts).astype(np.int64)
+            inside = ((ij[:, 0] >= 0) & (ij[:, 0] < value.shape[1]) & (ij[:, 1] >= 0)
+                      & (ij[:, 1] < value.shape[0]))
+            if not inside.all() or float(np.median(value[ij[:, 1], ij[:, 0]])) < _HIGHLIGHT_VALUE:
+                continue
+            x0 = min(big.box[0], small.box[0])
+            y0 = min(big.box[1], small.box[1])
+            x1 = max(big.box[2], small.box[2])
+            y1 = max(big.box[3], small.box[3])
+            cands[i] = _Candidate(np.vstack([big.points_px, small.points_px]), (x0, y0, x1, y1),
+                                  big.area_px + small.area_px, big.step)
+            del cands[j]
+            joined = True
+            break
+        else:
+            i += 1
+    if joined:
+        cands.sort(key=lambda cand: -cand.area_px)
+    return cands
 
 
 def _band_sized(reach: Reach, cand: _Candidate) -> bool:
