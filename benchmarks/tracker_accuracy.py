@@ -5,6 +5,7 @@
         [--mitsuba-scenes 12] [--mitsuba-cache DIR] [--spp 16] [--worst 5]
     python benchmarks/tracker_accuracy.py --radius-sweep=-1,-0.5,0,0.5,1 [--source sim] [...]
     python benchmarks/tracker_accuracy.py --blur-sweep=1.5,3 [--source mitsuba] [...]
+    python benchmarks/tracker_accuracy.py --held-radius 0.05 [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -55,6 +56,12 @@ same way). A scene rendered again moves its centres by its new noise alone, so e
 rendered once more with 0.1 px of blur, none to speak of, for that floor; the blur's own
 share is what the RMS has beyond it (scatter the blur adds, not necessarily a bias).
 Target: every ring found, none wrong, and the bias under 0.03 mm on every axis.
+
+``--held-radius MM`` measures the tracker as a campaign uses it: the radii measured
+once at the rest pose and held for the run. Each scene's radii are held at the truth
+moved by one error drawn for the scene (normal, MM sigma, both radii together: a rest
+pose's fit is off by about that much for the whole run), with MM as their sigma, which
+each frame's uncertainty then counts. The same figures and targets as above.
 """
 
 from __future__ import annotations
@@ -101,6 +108,7 @@ class TruthMarker:
     axis: np.ndarray
     radius_mm: float
     views: tuple[str, ...]  # cameras that see the whole band
+    body_radius_mm: float = math.nan  # the body's beside the band
 
 
 @dataclass
@@ -165,9 +173,10 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
                 render = dataclasses.replace(render, sway_blur_px=sway_px)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
+            body = 0.5 * (rig.robot.diameter_mm + render.body_diameter_offset_mm)
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
                                  seen_by(rig, scene.positions_mm[i], scene.axes[i], models[i].radius_mm,
-                                         scene.half_widths_mm[i]))
+                                         scene.half_widths_mm[i]), body)
                      for i, m in enumerate(rig.markers)]
             yield BenchScene("sim", f"{size[0]}x{size[1]} scene {k}", rig, scene.images, truth)
 
@@ -210,16 +219,26 @@ def read_scene_folder(source: str, label: str, folder: Path) -> BenchScene:
             raise SystemExit(f"{path}: not an image OpenCV can read")
         images[cam] = image
     data = json.loads((folder / "truth.json").read_text())
+    body = 0.5 * float(data.get("deviations", {}).get("body_diameter_mm", math.nan))
     truth = [TruthMarker(m["name"], np.asarray(m["position_mm"], float), np.asarray(m["axis"], float),
-                         float(m["radius_mm"]), tuple(m["visible_in"])) for m in data["markers"]]
+                         float(m["radius_mm"]), tuple(m["visible_in"]), body) for m in data["markers"]]
     return BenchScene(source, label, rig, images, truth)
 
 
 # -- measuring -----------------------------------------------------------------------
 
-def measure(scene: BenchScene, plain: bool) -> list[dict]:
+def measure(scene: BenchScene, plain: bool, held_mm: float | None = None,
+            rng: np.random.Generator | None = None) -> list[dict]:
+    """Per truth marker: what the tracker made of it. ``held_mm``: hold the radii
+    as a campaign does, at the truth moved by one error drawn from ``rng`` for the
+    scene (normal, this sigma, both radii together), with that sigma."""
     rig = scene.rig
-    result = Tracker(rig).track(scene.images)
+    tracker = Tracker(rig)
+    if held_mm is not None:
+        assert rng is not None
+        dr = float(rng.normal(0.0, held_mm)) if held_mm > 0 else 0.0
+        tracker.hold_radii({t.name: (t.radius_mm + dr, t.body_radius_mm + dr, held_mm) for t in scene.truth})
+    result = tracker.track(scene.images)
     base = Tracker(rig, dataclasses.replace(rig.tracker, refine=False)).track(scene.images) if plain \
         else None
     rows = []
@@ -433,6 +452,9 @@ def main() -> None:
                     help="instead: the same scenes with every band's radius this far off the rig's "
                          "(e.g. --radius-sweep=-1,-0.5,0,0.5,1; 0 is added): how the position error "
                          "grows with it")
+    ap.add_argument("--held-radius", type=float, default=None, metavar="MM",
+                    help="hold the radii as a campaign does, at the truth off by a normal error of "
+                         "this sigma per scene (both radii together), with it as their sigma")
     ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",
                     help="instead: the same scenes with this much motion blur (e.g. --blur-sweep=1.5,3; "
                          "0 is added): how far it moves the centres")
@@ -462,8 +484,12 @@ def main() -> None:
         if any(not math.isfinite(b) or not 0.0 <= b <= 20.0 for b in blurs):
             ap.error(f"--blur-sweep: each blur must be 0-20 px, got {args.blur_sweep!r}")
         sys.exit(0 if blur_sweep(args, base, sizes, sources, blurs) else 1)
+    if args.held_radius is not None and not (math.isfinite(args.held_radius) and 0 <= args.held_radius <= 2):
+        ap.error(f"--held-radius: expected 0-2 mm, got {args.held_radius!r}")
+    held = "" if args.held_radius is None else f"; radii held {args.held_radius:g} mm off (1 sigma)"
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
-          f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread")
+          f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread{held}")
+    held_rng = np.random.default_rng(args.seed)
     verdicts = []
     t0 = time.perf_counter()
     for source in sources:
@@ -478,7 +504,7 @@ def main() -> None:
                                     args.mitsuba_cache, args.spp)
         rows = []
         for scene in scenes:
-            rows += measure(scene, plain=source == "sim")
+            rows += measure(scene, plain=source == "sim", held_mm=args.held_radius, rng=held_rng)
         plain = source == "sim"
         print(f"\n{source}: {len({r['label'] for r in rows})} scenes")
         for size in sorted({r["size"] for r in rows}):

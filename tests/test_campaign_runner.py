@@ -185,7 +185,8 @@ def test_a_pulled_cable_stops_the_campaign_with_its_steps_kept(tmp_path, sim_rig
 
 class RadiusTracker(TruthTracker):
     """The truth tracker, with the real tracker's radius holding: it reports a fitted
-    radius (band 15.3, body 15.1 mm) until radii are held, then the held ones."""
+    radius (band 15.3, body 15.1 mm, 1-sigma 0.06) until radii are held, then the held
+    ones."""
 
     def __init__(self, source, rig):
         super().__init__(source, rig)
@@ -203,8 +204,8 @@ class RadiusTracker(TruthTracker):
         result = super().track(images)
         markers = []
         for d in result.markers:
-            band, body = (self.held or {}).get(d["name"], (15.3, 15.1))
-            markers.append(RadiusMarker({**d, "radius_mm": band}, body))
+            band, body, sigma = (self.held or {}).get(d["name"], (15.3, 15.1, 0.06))
+            markers.append(RadiusMarker({**d, "radius_mm": band, "radius_sigma_mm": sigma}, body))
         return dataclasses.replace(result, markers=markers)
 
 
@@ -216,6 +217,7 @@ class RadiusMarker(dict):
         super().__init__(d)
         self.found = bool(d.get("found"))
         self.radius_mm, self.body_radius_mm = d["radius_mm"], body_mm
+        self.radius_sigma_mm = d["radius_sigma_mm"]
 
 
 def test_the_rings_radii_are_measured_at_rest_and_held_across_a_resume(tmp_path, sim_rig):
@@ -232,9 +234,12 @@ def test_the_rings_radii_are_measured_at_rest_and_held_across_a_resume(tmp_path,
     contents = read_journal(folder / "journal.jsonl")
     first = next(e for e in contents.events if e["kind"] == "rest_check")["check"]
     assert first["ring_radii_mm"] == {"seg1": [15.3, 15.1], "seg2": [15.3, 15.1]}
+    # With the rest fit's sigma: every later pose's uncertainty counts that the held band
+    # may be off by that much.
+    assert first["ring_radius_sigma_mm"] == {"seg1": 0.06, "seg2": 0.06}
     assert first["ring_radii_from"] == "the rest pose"
-    assert tracker.holds == [{"seg1": (15.3, 15.1), "seg2": (15.3, 15.1)}]
-    assert session.held_radii(contents) == {"seg1": (15.3, 15.1), "seg2": (15.3, 15.1)}
+    assert tracker.holds == [{"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}]
+    assert session.held_radii(contents) == {"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}
     # The resumed run holds what the first one measured, before it tracks anything.
     tracker.raise_at, tracker.held = None, None
     tracker.holds.clear()
@@ -246,7 +251,10 @@ def test_the_rings_radii_are_measured_at_rest_and_held_across_a_resume(tmp_path,
     session.run(camp2, hw2, resumed=resumed)
     later = [e["check"] for e in read_journal(folder / "journal.jsonl").events if e["kind"] == "rest_check"]
     assert later[-1]["ring_radii_from"] == "an earlier run's rest pose"
-    assert tracker2.holds[0] == {"seg1": (15.3, 15.1), "seg2": (15.3, 15.1)}
+    assert tracker2.holds[0] == {"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}
+    # A journal from before the sigmas were kept holds its radii as exact.
+    assert session.held_radii(type(contents)({}, [], [{"kind": "rest_check", "check": {
+        "ring_radii_mm": {"seg1": [15.3, 15.1]}}}])) == {"seg1": (15.3, 15.1)}
     # A journal whose radii are not numbers holds nothing (the radii are fitted again).
     assert session.held_radii(type(contents)({}, [], [{"kind": "rest_check", "check": {
         "ring_radii_mm": {"seg1": ["a", 1]}}}])) is None

@@ -360,6 +360,35 @@ def test_a_bodys_silhouettes_are_shifted_by_their_own_size(monkeypatch):
     np.testing.assert_allclose(both ** 2, band_only ** 2 + body_full ** 2, rtol=0.05)
 
 
+def test_held_radii_with_a_sigma_widen_the_sigmas_by_what_moving_them_moves_the_band():
+    """A campaign holds the radii its rest pose measured, and those are off by about
+    that fit's sigma for the whole run. Held with a sigma, the radii stay held, and the
+    covariance adds what moving both radii by it moves the band by: the same shift that
+    fitting again with the radii moved gives (to first order)."""
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis = np.array([6.0, -4.0, 95.0]), unit([0.5, -0.3, 1.0])  # tilted: the radius moves it
+    edges = [[synthetic_edges(c, i, centre, axis, 15.0, 3.0) for i, c in enumerate(cams)]]
+
+    def fit(held):
+        return refine_bands(cams, [model()], edges, centre[None] + 0.3, axis[None], held_radii_mm=[held])[0]
+
+    exact, widened = fit((15.0, 15.0)), fit((15.0, 15.0, 0.1))
+    # Still held, and fitted alike: only the uncertainty differs.
+    assert widened.radius_mm == pytest.approx(15.0, abs=1e-6)
+    np.testing.assert_allclose(widened.centre_mm, exact.centre_mm, atol=1e-6)
+    assert widened.radius_sigma_mm == pytest.approx(0.1, rel=1e-3)
+    assert exact.radius_sigma_mm < 1e-3
+    d = 0.01
+    moved = fit((15.0 + d, 15.0 + d))
+    v = (moved.centre_mm - exact.centre_mm) / d  # mm of centre per mm of both radii
+    assert np.linalg.norm(v) > 0.1
+    np.testing.assert_allclose(widened.position_cov_mm2 - exact.position_cov_mm2, 0.1**2 * np.outer(v, v),
+                               atol=0.05 * 0.1**2 * float(v @ v))
+    dv = moved.axis - exact.axis
+    extra = np.trace(widened.axis_cov) - np.trace(exact.axis_cov)
+    assert extra == pytest.approx(0.1**2 * float(dv @ dv) / d**2, rel=0.1, abs=1e-9)
+
+
 def test_a_points_place_along_its_run_runs_from_minus_one_to_one():
     """The run tilt's lever: each point's place along its run, about the run's middle,
     -1 at its first point's end and +1 at its last's, whatever the run's direction."""

@@ -96,19 +96,24 @@ def fit_step(rig: Rig, summary: Mapping[str, MarkerSummary]) -> tuple[tuple[Segm
     return fit.segments, pts
 
 
-def rest_radii(names: Sequence[str], results: Sequence[Any]) -> dict[str, tuple[float, float]]:
+def rest_radii(names: Sequence[str], results: Sequence[Any]) -> dict[str, tuple[float, float, float]]:
     """Per marker found at rest: the median over frames of its band's and its body's
-    fitted radii (mm), from the tracker's results (markers with ``radius_mm`` and
-    ``body_radius_mm``); markers without a fitted radius are left out (fitted per frame)."""
-    out: dict[str, tuple[float, float]] = {}
+    fitted radii (mm), and of the band radius's 1-sigma (the frames see one pose, so
+    their errors go together: the median is off by about one frame's sigma), from the
+    tracker's results (markers with ``radius_mm``, ``body_radius_mm`` and
+    ``radius_sigma_mm``; a sigma it does not give counts as 0); markers without a
+    fitted radius are left out (fitted per frame)."""
+    out: dict[str, tuple[float, float, float]] = {}
     for i, name in enumerate(names):
-        band, body = [], []
+        band, body, sigma = [], [], []
         for r in results:
             m = r.markers[i]
             rb, rd = getattr(m, "radius_mm", math.nan), getattr(m, "body_radius_mm", math.nan)
             if getattr(m, "found", False) and math.isfinite(rb) and math.isfinite(rd):
                 band.append(rb)
                 body.append(rd)
+                rs = getattr(m, "radius_sigma_mm", math.nan)
+                sigma.append(rs if isinstance(rs, (int, float)) and math.isfinite(rs) and rs >= 0 else 0.0)
         if band:
-            out[name] = (float(np.median(band)), float(np.median(body)))
+            out[name] = (float(np.median(band)), float(np.median(body)), float(np.median(sigma)))
     return out

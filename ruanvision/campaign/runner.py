@@ -152,7 +152,7 @@ class Runner:
         return self.clock.paused() if self._held else contextlib.nullcontext()
 
     # -- the calibration check ---------------------------------------------
-    def check_rest(self, held_radii_mm: Mapping[str, tuple[float, float]] | None = None
+    def check_rest(self, held_radii_mm: Mapping[str, tuple[float, ...]] | None = None
                    ) -> dict[str, Any]:
         """Measure the rest pose (springs off) and compare it with the rig's geometry.
 
@@ -193,6 +193,9 @@ class Runner:
             hold(radii)
             check["ring_radii_mm"] = {k: [round(float(v[0]), 4), round(float(v[1]), 4)]
                                       for k, v in radii.items()}
+            sigmas = {k: round(float(v[2]), 4) for k, v in radii.items() if len(v) > 2}
+            if sigmas:
+                check["ring_radius_sigma_mm"] = sigmas
             check["ring_radii_from"] = "an earlier run's rest pose" if held_radii_mm else "the rest pose"
         return check
 

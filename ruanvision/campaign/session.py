@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import re
 import uuid
 import warnings
@@ -426,16 +427,26 @@ def springs_off(driver: SpringDriver, lost: BaseException | None = None) -> dict
     return out
 
 
-def held_radii(contents: JournalContents) -> dict[str, tuple[float, float]] | None:
+def held_radii(contents: JournalContents) -> dict[str, tuple[float, ...]] | None:
     """The ring radii the campaign's first rest check measured (and every later run
-    holds, so that a resumed campaign fits every pose with the same bands), or
-    None before there is one."""
+    holds, so that a resumed campaign fits every pose with the same bands), with
+    their 1-sigma where it recorded one, or None before there is one."""
     for e in contents.events:
         check = e.get("check") if e.get("kind") == "rest_check" else None
         radii = check.get("ring_radii_mm") if isinstance(check, dict) else None
         if isinstance(radii, dict) and radii:
+            sigmas = check.get("ring_radius_sigma_mm") if isinstance(check, dict) else None
+            sigmas = sigmas if isinstance(sigmas, dict) else {}
             try:
-                return {str(k): (float(v[0]), float(v[1])) for k, v in radii.items()}
+                out: dict[str, tuple[float, ...]] = {}
+                for k, v in radii.items():
+                    pair = (float(v[0]), float(v[1]))
+                    s = sigmas.get(k)
+                    if isinstance(s, (int, float)) and math.isfinite(s) and s >= 0:
+                        out[str(k)] = (*pair, float(s))
+                    else:
+                        out[str(k)] = pair
+                return out
             except (TypeError, ValueError, IndexError):
                 return None
     return None

@@ -198,7 +198,7 @@ class BandFit:
     centre (mm^2) and of the unit axis (3x3, rank 2, tangent to the axis), from
     the fit's normal matrix scaled by its residuals (their variance, and how
     much neighbouring edge points' residuals go together); ``radius_sigma_mm``
-    likewise (about 0 for a held radius).
+    likewise (a held radius's own sigma, or about 0 without one).
     """
 
     centre_mm: F64  # (3,) world
@@ -238,9 +238,12 @@ class _Problem:
 
     def __init__(self, cameras: Sequence[Camera], models: Sequence[MarkerModel],
                  edges: Sequence[Sequence[ViewEdges]], u_ref: F64,
-                 held_radii_mm: Sequence[tuple[float, float] | None] | None = None) -> None:
+                 held_radii_mm: Sequence[tuple[float, ...] | None] | None = None) -> None:
         self.M = len(models)
         held = list(held_radii_mm) if held_radii_mm is not None else [None] * self.M
+        # A held pair's own 1-sigma (mm), where it was measured with one: the fit
+        # holds the radii, the covariance counts that they may be off together.
+        self.held_sigma = np.array([float(h[2]) if h is not None and len(h) > 2 else 0.0 for h in held])
         # The radii's priors per marker, on the band's radius and on how far the
         # band stands out of the body (A @ (r_band, r_body) = (r_band, step)):
         # centres (mm) and weights (px/mm: _PRIOR_PX a sigma). The step ties
@@ -800,7 +803,7 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
                  edges: Sequence[Sequence[ViewEdges]], centres_mm: object, axes: object, *,
                  half_widths_mm: object | None = None, bends_per_mm: object | None = None,
                  radii_mm: object | None = None,
-                 held_radii_mm: Sequence[tuple[float, float] | None] | None = None,
+                 held_radii_mm: Sequence[tuple[float, ...] | None] | None = None,
                  max_iterations: int = 40, reject_sigma: float = 3.5,
                  solver: str = "lm", warm_start: bool = False) -> list[BandFit]:
     """Fit every marker's band model to its edge points in all views at once.
@@ -810,7 +813,9 @@ def refine_bands(cameras: Sequence[Camera], models: Sequence[MarkerModel],
     half-widths (M,) mm (else the models') and bend vectors (M, 3) 1/mm (else
     straight) and radii (M, 2) mm, the band's and the body's (else the
     priors), as a previous frame's fit gives them. ``held_radii_mm``: per
-    marker the two radii to hold (values measured before) or None to fit them
+    marker the two radii to hold (values measured before), optionally with
+    their 1-sigma (mm; the two off together, as a rest pose's fit leaves them:
+    the sigmas then count what that moves the band by), or None to fit them
     about its model's priors. Edge points whose
     residual exceeds ``reject_sigma`` robust standard deviations (and 0.5 px)
     are dropped once the fit has converged (and already at the start with
@@ -939,6 +944,7 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         H = Jm.T @ (Jm * wm[:, None])
         H[6, 6] += _BEND_SCALE**-2
         H[7, 7] += _BEND_SCALE**-2
+        H_data = H.copy() if prob.held_sigma[m] > 0 else H  # without the radii's priors
         H[_R:_RB + 1, _R:_RB + 1] += prob.radius_normal(m, x)[0]
         s2 = float(np.sum(wm * rm * rm)) / (n - free)
         # Lag-1 correlation of the residuals of consecutive kept points of one
@@ -983,9 +989,30 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
              + Hi @ (_RUN_TILT_PX**2 * (S_tilt.T @ S_tilt) + _RUN_BOW_PX**2 * (S_bow.T @ S_bow)) @ Hi)
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
-        out.append((C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2, G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2,
-                    float(C[_R, _R]) * _SIGMA_SCALE_POSITION**2))
+        pos = C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2
+        ax = G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2
+        r_var = float(C[_R, _R]) * _SIGMA_SCALE_POSITION**2
+        sig = float(prob.held_sigma[m])
+        if sig > 0:
+            # Held radii measured with a sigma (already the benchmark's scale): the
+            # band moves as the fit would move it with both radii that much larger.
+            v = _held_shift(H_data)
+            pos = pos + sig**2 * np.outer(v[0:3], v[0:3])
+            ax = ax + sig**2 * (G @ np.outer(v[3:5], v[3:5]) @ G.T)
+            r_var += sig**2
+        out.append((pos, ax, r_var))
     return out
+
+
+def _held_shift(H: F64) -> F64:
+    """(10,) how a marker's parameters move per mm that both its held radii
+    move (the others re-fitted to the same edges, to first order): H, its
+    normal matrix without the radii's priors."""
+    free = np.r_[0:_R, _RB + 1:_N_PAR]
+    v = np.zeros(_N_PAR)
+    v[_R] = v[_RB] = 1.0
+    v[free] = -np.linalg.solve(H[np.ix_(free, free)], H[free, _R:_RB + 1].sum(axis=1))
+    return v
 
 
 def _outliers(prob: _Problem, x: F64, reject_sigma: float) -> np.ndarray:

@@ -68,7 +68,7 @@ class MarkerResult:
     width_mm: float = math.nan  # the band's fitted width (a shortened segment narrows it)
     view_reprojection_px: Mapping[str, float] = field(default_factory=dict)
     radius_mm: float = math.nan  # the band's radius: measured, or held at a measured value
-    radius_sigma_mm: float = math.nan  # 1 sigma of radius_mm (about 0 when held)
+    radius_sigma_mm: float = math.nan  # 1 sigma of radius_mm (when held, the held value's)
     body_radius_mm: float = math.nan  # the body's radius beside the band
     position_cov_mm2: F64 = field(default_factory=lambda: np.full((3, 3), np.nan))  # 1 sigma
     axis_sigma_deg: float = math.nan  # 1 sigma of the axis's direction, per component
@@ -161,7 +161,8 @@ class Tracker:
         self._regions = [reach_regions(cam, self.groups) for cam in self.cameras]
         self._last: dict[str, _Last] = {}
         self._fits: dict[int, BandFit] = {}  # this frame's, by marker index
-        self._held: dict[str, tuple[float, float]] = {}  # marker -> (band, body) radii held, mm
+        # marker -> (band, body) radii held, mm, and their 1-sigma (0: none given)
+        self._held: dict[str, tuple[float, float, float]] = {}
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole. Held
@@ -169,29 +170,36 @@ class Tracker:
         self._last.clear()
 
     # -- the bands' radii -------------------------------------------------------
-    def hold_radii(self, radii_mm: Mapping[str, tuple[float, float]]) -> None:
-        """Hold these markers' radii (mm: the band's and the body's beside it)
-        instead of fitting them: a campaign measures them once at the rest
-        pose and holds them for the run, so that every pose is fitted with the
-        same band. Raises TrackingError for an unknown marker or a radius that
-        is not a positive number."""
+    def hold_radii(self, radii_mm: Mapping[str, Sequence[float]]) -> None:
+        """Hold these markers' radii (mm: the band's and the body's beside it,
+        and optionally their 1-sigma) instead of fitting them: a campaign
+        measures them once at the rest pose and holds them for the run, so that
+        every pose is fitted with the same band. With a sigma, each frame's
+        uncertainty counts that the held band may be that much off (it moves
+        every pose's centre alike); without one, the radii count as exact.
+        Raises TrackingError for an unknown marker, a radius that is not a
+        positive number or a sigma that is not a number >= 0."""
         names = {m.name for m in self.models}
         for name, pair in radii_mm.items():
             if name not in names:
                 raise TrackingError(f"hold_radii: no marker named {name!r} in rig {self.rig.name}")
-            ok = isinstance(pair, (tuple, list)) and len(pair) == 2 and all(
-                isinstance(r, (int, float)) and math.isfinite(r) and r > 0 for r in pair)
+            ok = isinstance(pair, (tuple, list)) and len(pair) in (2, 3) and all(
+                isinstance(r, (int, float)) and math.isfinite(r) and r > 0 for r in pair[:2]) and (
+                len(pair) == 2 or (isinstance(pair[2], (int, float)) and math.isfinite(pair[2])
+                                   and pair[2] >= 0))
             if not ok:
                 raise TrackingError(f"hold_radii: marker {name}: expected two positive radii "
-                                    f"(band, body) in mm, got {pair!r}")
-        self._held.update({k: (float(v[0]), float(v[1])) for k, v in radii_mm.items()})
+                                    f"(band, body) in mm and optionally their sigma, got {pair!r}")
+        self._held.update({k: (float(v[0]), float(v[1]), float(v[2]) if len(v) > 2 else 0.0)
+                           for k, v in radii_mm.items()})
 
     def release_radii(self) -> None:
         """Fit every band's radius again."""
         self._held.clear()
 
     @property
-    def held_radii_mm(self) -> dict[str, tuple[float, float]]:
+    def held_radii_mm(self) -> dict[str, tuple[float, float, float]]:
+        """The radii held (band, body) and their 1-sigma, mm, per marker."""
         return dict(self._held)
 
     # -- one frame ------------------------------------------------------------
@@ -439,7 +447,7 @@ class Tracker:
         return widened, used, ""
 
     def _fit(self, idx: list[int], picks: list[dict[int, BandDetection]], pos: F64, ax: F64, *,
-             warm: bool, held: dict[str, tuple[float, float]] | None = None
+             warm: bool, held: dict[str, tuple[float, ...]] | None = None
              ) -> list[tuple[BandFit | None, list[int], str]]:
         """Band-model fits of markers ``idx`` from the bands ``picks`` (one dict per
         marker), starting at ``pos``, ``ax`` (K, 3): per marker the fit, the
@@ -447,7 +455,7 @@ class Tracker:
         view is dropped when it alone spoils a fit seen by three or more.
         ``held``: per marker name, radii (band, body) mm to hold besides the run's."""
         s = self.settings
-        held_now = {**self._held, **(held or {})}
+        held_now: dict[str, tuple[float, ...]] = {**self._held, **(held or {})}
         out: dict[int, tuple[BandFit | None, list[int], str]] = {}
         use = {i: sorted(p) for i, p in zip(idx, picks, strict=True)}
         pick_of = dict(zip(idx, picks, strict=True))
