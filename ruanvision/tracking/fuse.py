@@ -133,12 +133,12 @@ _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # of their errors fall within 2 sigma, position per axis and axis per component
 # (the errors' tails are longer than a normal's: scaled to put 68 % within 1
 # sigma, only 92 % fell within 2, and a paper's error bars are 2-sigma ones).
-# Per set, 77.5 / 95.7 % (the simulator's), 73.0 / 96.1 %, 70.7 / 95.1 % and
-# 68.3 / 93.1 % within 1 / 2 sigma: no one scale puts the simulator's under 75 %
+# Per set, 77.5 / 95.7 % (the simulator's), 73.0 / 96.1 %, 71.0 / 95.1 % and
+# 68.6 / 93.4 % within 1 / 2 sigma: no one scale puts the simulator's under 75 %
 # within 1 sigma and the third Mitsuba set's over 93 % within 2 (the
 # simulator's axes are the better for their sigmas: 84 % within 1), and the
 # independent renderer's sets stand for a real rig. Tested on a fourth Mitsuba
-# set, held out (--seed 4, the same sizes): 73.0 / 94.8 %. (Measured on the
+# set, held out (--seed 4, the same sizes): 75.1 / 95.1 %. (Measured on the
 # simulator's alone, the scales put only 92.8 and 91.1 % of the second and
 # third Mitsuba sets' errors within 2 sigma: their axes' sigmas were too small.)
 _SIGMA_SCALE_POSITION = 0.77
