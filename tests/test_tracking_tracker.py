@@ -305,3 +305,17 @@ def test_a_band_whose_radius_disagrees_with_the_others_is_fitted_again_with_thei
     monkeypatch.setattr(tracker_mod, "_AGREE_RMS_PX", 0.0)
     out = {m.name: m for m in Tracker(scene.rig).track(scene.images).markers}
     assert len(calls) == 2 and not out["seg1"].found and "mm across" in out["seg1"].reason
+
+
+def test_held_radii_take_an_optional_sigma_and_refuse_bad_values(sim_rig):
+    """A campaign holds (band, body) radii with the rest fit's sigma; without one the
+    radii count as exact. A negative or non-finite sigma, or a fourth value, is an error
+    that names the marker."""
+    tracker = Tracker(sim_rig)
+    tracker.hold_radii({"seg1": (15.3, 15.1, 0.05), "seg2": (15.3, 15.1)})
+    assert tracker.held_radii_mm == {"seg1": (15.3, 15.1, 0.05), "seg2": (15.3, 15.1, 0.0)}
+    for bad in ((15.3, 15.1, -0.1), (15.3, 15.1, float("nan")), (15.3, 15.1, 0.05, 1.0), (15.3, -1.0, 0.05)):
+        with pytest.raises(TrackingError, match="marker seg1: expected two positive radii"):
+            tracker.hold_radii({"seg1": bad})
+    tracker.release_radii()
+    assert tracker.held_radii_mm == {}

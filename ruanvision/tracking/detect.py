@@ -1224,10 +1224,10 @@ def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, off
     little of its hue left to tell from a pale body, and the band's blob falls
     in two, each too short for the band (or the shorter one not measured at
     all). Two blobs are one band when the smaller lies on the larger's centre
-    line (as far as a band's arc bends off it), about as thick as it is, end to
-    end with it across a bright gap (HSV value
-    from _HIGHLIGHT_VALUE: a highlight, not a shadow or the backdrop) of at
-    most a fifth of the shortest band there, and the two together are no
+    line (as far as a band's arc bends off it), about as thick as it is (no
+    sliver a highlight has eaten into), end to end with it across a bright gap
+    (HSV value from _HIGHLIGHT_VALUE: a highlight, not a shadow or the backdrop)
+    of at most a fifth of the shortest band there, and the two together are no
     longer than the longest band there. colours: the (sub)image the blobs were
     found in, ``step`` its subsampling and ``offset`` its origin (full-resolution
     pixels). Largest first, as :func:`_blobs` gives them; the largest eight are

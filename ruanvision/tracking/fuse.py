@@ -1011,7 +1011,8 @@ def _held_shift(H: F64) -> F64:
     free = np.r_[0:_R, _RB + 1:_N_PAR]
     v = np.zeros(_N_PAR)
     v[_R] = v[_RB] = 1.0
-    v[free] = -np.linalg.solve(H[np.ix_(free, free)], H[free, _R:_RB + 1].sum(axis=1))
+    # (Least squares: a direction the edges leave open moves by nothing rather than NaN.)
+    v[free] = -np.linalg.lstsq(H[np.ix_(free, free)], H[free, _R:_RB + 1].sum(axis=1), rcond=None)[0]
     return v
 
 
