@@ -759,19 +759,10 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     st = cand.step
     if bx0 <= st - 1 or by0 <= st - 1 or bx1 >= w_img - st or by1 >= h_img - st:
         raise _Rejected("band cut by the image border")
-    rect = cv2.minAreaRect(cand.points_px.astype(np.float32))
-    box = cv2.boxPoints(rect).astype(np.float64)
-    e1, e2 = box[1] - box[0], box[2] - box[1]
-    if np.linalg.norm(e1) < np.linalg.norm(e2):
-        e1, e2 = e2, e1
-    # The outline runs through the blob's outer pixels' centres (of the search
-    # resolution): the blob reaches about half a step further.
-    length, thick = float(np.linalg.norm(e1)) + st, float(np.linalg.norm(e2)) + st
+    centre0, long_dir, length, thick = _blob_rect(cand)
     if length < 4.0 or thick < 2.0:
         raise _Rejected("blob too small to be a band")
-    long_dir = e1 / np.linalg.norm(e1)
     across = np.array([-long_dir[1], long_dir[0]])
-    centre0 = np.asarray(rect[0], dtype=np.float64)
     if np.isfinite(base_px).all() and np.dot(across, centre0 - base_px) < 0:
         across = -across
     long_dir = np.array([across[1], -across[0]])  # keep (long, across) right-handed
@@ -1130,7 +1121,7 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         full_rejected: list[str] = []
         for roi in attempts:
             # Where the blobs were found, for joining a band split by a highlight.
-            split_in: tuple[_Colours, int, tuple[int, int]] | None = None
+            split_in: tuple[_Colours, tuple[int, int]] | None = None
             if isinstance(roi, str):
                 if full is None:
                     small = image if step == 1 else cv2.resize(
@@ -1159,12 +1150,12 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                     cands = sorted(cands + [c for c in more if c.box not in boxes], key=lambda c: -c.area_px)
                 else:
                     cands, n_pixels = _blobs(mask, step, (0, 0), settings.min_area_px)
-                    split_in = (full, step, (0, 0))
+                    split_in = (full, (0, 0))
             else:
                 x0, y0, x1, y1 = roi
                 in_roi = _Colours(image[y0:y1, x0:x1], settings)
                 cands, n_pixels = _blobs(in_roi.mask(group), 1, (x0, y0), settings.min_area_px)
-                split_in = (in_roi, 1, (x0, y0))
+                split_in = (in_roi, (x0, y0))
                 # A blob on the box's edge may be a band cut by the box: search the frame.
                 if any((c.box[0] <= x0 and x0 > 0) or (c.box[1] <= y0 and y0 > 0)
                        or (c.box[2] >= x1 - 1 and x1 < w_img) or (c.box[3] >= y1 - 1 and y1 < h_img)
@@ -1216,7 +1207,22 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
     return ViewDetections(camera.name, tuple(cands_out), tuple(reasons))
 
 
-def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, offset: tuple[int, int],
+def _blob_rect(cand: _Candidate) -> tuple[F64, F64, float, float]:
+    """A blob's least-area rectangle: its centre, unit long direction, length and
+    thickness (full-resolution pixels). The outline runs through the blob's outer
+    pixels' centres (of the search resolution): the blob reaches about half a
+    step further each way."""
+    rect = cv2.minAreaRect(cand.points_px.astype(np.float32))
+    box = cv2.boxPoints(rect).astype(np.float64)
+    e1, e2 = box[1] - box[0], box[2] - box[1]
+    if np.linalg.norm(e1) < np.linalg.norm(e2):
+        e1, e2 = e2, e1
+    long_dir = e1 / max(float(np.linalg.norm(e1)), 1e-9)
+    return (np.asarray(rect[0], dtype=np.float64), long_dir, float(np.linalg.norm(e1)) + cand.step,
+            float(np.linalg.norm(e2)) + cand.step)
+
+
+def _join_split_bands(cands: list[_Candidate], colours: _Colours, offset: tuple[int, int],
                       reach: Reach) -> list[_Candidate]:
     """A glossy band's blob split in two by a highlight, joined again.
 
@@ -1229,9 +1235,9 @@ def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, off
     (HSV value from _HIGHLIGHT_VALUE: a highlight, not a shadow or the backdrop)
     of at most a fifth of the shortest band there, and the two together are no
     longer than the longest band there. colours: the (sub)image the blobs were
-    found in, ``step`` its subsampling and ``offset`` its origin (full-resolution
-    pixels). Largest first, as :func:`_blobs` gives them; the largest eight are
-    paired (the markers and a few more are measured)."""
+    found in (subsampled by the blobs' step), ``offset`` its origin
+    (full-resolution pixels). Largest first, as :func:`_blobs` gives them; the
+    largest eight are paired (the markers and a few more are measured)."""
     if len(cands) < 2:
         return cands
     cands = list(cands)
@@ -1241,15 +1247,9 @@ def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, off
     i = 0
     while i < min(len(cands), 8):
         big = cands[i]
-        rect = cv2.minAreaRect(big.points_px.astype(np.float32))
-        box = cv2.boxPoints(rect).astype(np.float64)
-        e1, e2 = box[1] - box[0], box[2] - box[1]
-        if np.linalg.norm(e1) < np.linalg.norm(e2):
-            e1, e2 = e2, e1
-        d = e1 / max(float(np.linalg.norm(e1)), 1e-9)
+        step = big.step
+        c, d, _, thick = _blob_rect(big)
         n = np.array([-d[1], d[0]])
-        c = np.asarray(rect[0], dtype=np.float64)
-        thick = float(np.linalg.norm(e2)) + step
         a = (big.points_px - c) @ d
         for j in range(i + 1, min(len(cands), 8)):
             small = cands[j]
@@ -1258,7 +1258,7 @@ def _join_split_bands(cands: list[_Candidate], colours: _Colours, step: int, off
             # (A band's image is an arc: away from the larger piece its centre line
             # bends off, and the smaller piece lies across it at an angle.)
             off = abs(float(np.mean(across))) - 0.3 * abs(float(np.mean(along)))
-            small_thick = min(cv2.minAreaRect(small.points_px.astype(np.float32))[1]) + step
+            small_thick = _blob_rect(small)[3]
             if not (off <= 0.35 * thick and 0.5 * thick <= small_thick <= 1.4 * thick):
                 continue
             if along.min() > a.max():
