@@ -985,18 +985,19 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         nG = int(np.count_nonzero(member.any(axis=1)))
         # And tilted as a whole by _RUN_TILT_PX at its ends (by t times it along
         # the run, t from -1 to 1), and bowed by _RUN_BOW_PX (its ends one way by
-        # that much, its middle the other by half: Legendre's P2 in t).
-        fk = (wm[kept] * f)[:, None]
+        # that much, its middle the other by half: Legendre's P2 in t). Each such
+        # pattern (px per point, its size in it) moves the fit by Hi S^T; the
+        # patterns and the runs are independent, so their covariances add.
         kind = prob.pt_kind[sl][kept]
-        shift = np.where((kind == BODY_TOP) | (kind == BODY_BOTTOM), _BODY_SHIFT_PX, _RUN_SHIFT_PX)
-        t = along[sl][kept][:, None]
-        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], Jk * (fk * shift[:, None]),
-                                   Jk * (fk * t), Jk * (fk * (1.5 * t * t - 0.5))])
-        S, S_shift = sums[:, :_N_PAR], sums[:, _N_PAR:2 * _N_PAR]
-        S_tilt, S_bow = sums[:, 2 * _N_PAR:3 * _N_PAR], sums[:, 3 * _N_PAR:]
+        t = along[sl][kept]
+        patterns = np.column_stack([
+            np.where((kind == BODY_TOP) | (kind == BODY_BOTTOM), _BODY_SHIFT_PX, _RUN_SHIFT_PX),
+            _RUN_TILT_PX * t, _RUN_BOW_PX * (1.5 * t * t - 0.5)]) * (wm[kept] * f)[:, None]
+        moved = (Jk[:, None, :] * patterns[:, :, None]).reshape(len(Jk), -1)
+        sums = member @ np.hstack([Jk * (wm * rm)[kept][:, None], moved])
+        S, S_fixed = sums[:, :_N_PAR], sums[:, _N_PAR:].reshape(-1, _N_PAR)
         C_cr = Hi @ (S.T @ S) @ Hi * (nG / max(nG - 1, 1))
-        C = (C_iid + C_cr + Hi @ (S_shift.T @ S_shift) @ Hi
-             + Hi @ (_RUN_TILT_PX**2 * (S_tilt.T @ S_tilt) + _RUN_BOW_PX**2 * (S_bow.T @ S_bow)) @ Hi)
+        C = C_iid + C_cr + Hi @ (S_fixed.T @ S_fixed) @ Hi
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
         sig = float(prob.held_sigma[m])
