@@ -173,10 +173,9 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
                 render = dataclasses.replace(render, sway_blur_px=sway_px)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
-            body = 0.5 * (rig.robot.diameter_mm + render.body_diameter_offset_mm)
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
                                  seen_by(rig, scene.positions_mm[i], scene.axes[i], models[i].radius_mm,
-                                         scene.half_widths_mm[i]), body)
+                                         scene.half_widths_mm[i]), scene.body_radius_mm)
                      for i, m in enumerate(rig.markers)]
             yield BenchScene("sim", f"{size[0]}x{size[1]} scene {k}", rig, scene.images, truth)
 

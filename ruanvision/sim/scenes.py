@@ -32,6 +32,7 @@ class Scene:
     half_widths_mm: F64  # (M,) each band's true half-width (its segment shortens)
     render: SimRenderSettings
     radii_mm: F64  # (M,) each band's true radius (the cast body's, plus the tape's thickness)
+    body_radius_mm: float  # the cast body's true radius (the rig's, plus body_diameter_offset_mm / 2)
 
     @property
     def positions_mm(self) -> F64:
@@ -166,7 +167,7 @@ def make_scene(rig: Rig, shape: Shape, render: SimRenderSettings | None = None,
     cams = SimCameras(rig, settings, seed=seed)
     images = cams.render(shape)
     return Scene(rig, shape, images, true_half_widths(rig, shape), settings,
-                 np.asarray(cams.scene.ring_radii_mm, dtype=np.float64))
+                 np.asarray(cams.scene.ring_radii_mm, dtype=np.float64), float(cams.scene.radius_mm))
 
 
 def random_scene(rig: Rig, rng: np.random.Generator, *, max_tilt_deg: float = 50.0,
