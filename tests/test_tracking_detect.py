@@ -208,6 +208,24 @@ def test_a_bands_run_is_the_one_on_its_centre_line_not_a_higher_peak_beyond():
     assert (first == 16).all() and (last == 24).all()
 
 
+def _paint_across_bands(scene, cam, view, markers, colour_bgr, weight, half_px=4.0, off=0.1,
+                        across=(1.5, 6.0)):
+    """The frame with a stripe ``2 half_px`` wide across each band, ``off`` of its length
+    off its middle and ``across[0]`` band widths plus ``across[1]`` px either side of its
+    line, mixed ``weight`` toward ``colour_bgr``; and the clean detections."""
+    image = scene.images[cam.name].copy()
+    clean = [band_near(view, cam, i, scene.positions_mm[i]) for i in range(markers)]
+    paint = np.array(colour_bgr, dtype=np.float64)
+    for d in clean:
+        along = np.array([d.axis_dir[1], -d.axis_dir[0]])
+        c = d.centre_px + off * d.length_px * along
+        h, v = half_px * along, (across[0] * d.width_px + across[1]) * d.axis_dir
+        stripe = np.zeros(image.shape[:2], np.uint8)
+        cv2.fillPoly(stripe, [np.array([c - h - v, c + h - v, c + h + v, c - h + v]).astype(np.int32)], 255)
+        image[stripe > 0] = ((1 - weight) * image[stripe > 0] + weight * paint).astype(np.uint8)
+    return image, clean
+
+
 def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
     """A specular highlight on glossy tape (white light added to the band's colour, a few
     pixels wide, across each band off its middle): the band's blob stays whole, as long as
@@ -216,16 +234,8 @@ def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
     images = dict(scene.images)
     for cam in cams:
         view = detect_view(scene.images[cam.name], cam, groups, sim_rig.tracker)
-        image = scene.images[cam.name].copy()
-        clean = [band_near(view, cam, i, scene.positions_mm[i]) for i in range(len(sim_rig.markers))]
-        for d in clean:
-            along = np.array([d.axis_dir[1], -d.axis_dir[0]])
-            c = d.centre_px + 0.15 * d.length_px * along
-            h, v = 3.0 * along, (0.5 * d.width_px + 3.0) * d.axis_dir
-            stripe = np.zeros(image.shape[:2], np.uint8)
-            corners = np.array([c - h - v, c + h - v, c + h + v, c - h + v])
-            cv2.fillPoly(stripe, [corners.astype(np.int32)], 255)
-            image[stripe > 0] = (0.5 * image[stripe > 0] + 0.5 * 255).astype(np.uint8)
+        image, clean = _paint_across_bands(scene, cam, view, len(sim_rig.markers), (255, 255, 255), 0.5,
+                                           half_px=3.0, off=0.15, across=(0.5, 3.0))
         images[cam.name] = image
         lit = detect_view(image, cam, groups, sim_rig.tracker)
         for i, d in enumerate(clean):
@@ -234,22 +244,6 @@ def test_a_highlight_across_a_band_does_not_split_it(sim_rig, scene, setup):
     result = Tracker(sim_rig).track(images)
     for i, m in enumerate(result.markers):
         assert m.found and np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.1, m.name
-
-
-def _paint_across_bands(scene, cam, view, markers, colour_bgr, weight, half_px=4.0):
-    """The frame with a stripe ``2 half_px`` wide across each band, a tenth of its length
-    off its middle, mixed ``weight`` toward ``colour_bgr``; and the clean detections."""
-    image = scene.images[cam.name].copy()
-    clean = [band_near(view, cam, i, scene.positions_mm[i]) for i in range(markers)]
-    paint = np.array(colour_bgr, dtype=np.float64)
-    for d in clean:
-        along = np.array([d.axis_dir[1], -d.axis_dir[0]])
-        c = d.centre_px + 0.1 * d.length_px * along
-        h, v = half_px * along, (1.5 * d.width_px + 6.0) * d.axis_dir  # the band's arc bends off its line
-        stripe = np.zeros(image.shape[:2], np.uint8)
-        cv2.fillPoly(stripe, [np.array([c - h - v, c + h - v, c + h + v, c - h + v]).astype(np.int32)], 255)
-        image[stripe > 0] = ((1 - weight) * image[stripe > 0] + weight * paint).astype(np.uint8)
-    return image, clean
 
 
 def test_a_band_split_by_a_highlights_white_core_is_joined_again(sim_rig, scene, setup, monkeypatch):
