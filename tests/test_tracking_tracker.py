@@ -319,3 +319,39 @@ def test_held_radii_take_an_optional_sigma_and_refuse_bad_values(sim_rig):
             tracker.hold_radii({"seg1": bad})
     tracker.release_radii()
     assert tracker.held_radii_mm == {}
+
+
+def test_with_radii_held_two_readings_are_judged_with_the_radii_fitted_too(sim_rig, monkeypatch):
+    """Held at a radius, two readings of a band merged with clutter can run together at
+    one place that neither is (a Mitsuba scene held them 3-5 mm off, both fitting well).
+    With the radii held, the readings are judged with them fitted as well: where that
+    says two places, the marker is not found; the held radii stay held. A marker whose
+    radii are fitted is judged once."""
+    import ruanvision.tracking.tracker as tracker_mod
+
+    tracker = Tracker(sim_rig)
+    tracker.hold_radii({"seg1": (15.3, 15.1, 0.05)})
+    calls = []
+    held_fit, free_fit = object(), object()
+
+    def choose(self, i, views, first, alts):
+        held = self.models[i].name in self._held
+        calls.append((i, held, first[0]))
+        if held:  # the readings ran together: one place, reported
+            return held_fit, [0, 1], ""
+        return None, [0, 1], "ambiguous: bands of its colour fit in the views at two places (...)"
+
+    monkeypatch.setattr(tracker_mod.Tracker, "_choose", choose)
+    monkeypatch.setattr(tracker_mod.Tracker, "_fit",
+                        lambda self, idx, picks, pos, ax, **kw: [(free_fit, [0, 1], "")])
+    pos, ax = np.array([0.0, 0.0, 75.0]), np.array([0.0, 0.0, 1.0])
+    fit, used, why = tracker._arbitrate(0, [], (held_fit, [0, 1], ""), ("alt",), {}, pos, ax)
+    assert fit is None and used == [0, 1]
+    assert why.startswith("ambiguous: bands of its colour fit in the views at two places")
+    assert "with its radii fitted" in why
+    assert calls == [(0, True, held_fit), (0, False, free_fit)]  # the second with the radii free
+    assert tracker.held_radii_mm == {"seg1": (15.3, 15.1, 0.05)}
+    # Fitted radii: judged once, as the fit found it.
+    calls.clear()
+    assert tracker._arbitrate(1, [], (held_fit, [0, 1], ""), ("alt",), {}, pos, ax)[2].startswith("ambiguous")
+    assert calls == [(1, False, held_fit)]

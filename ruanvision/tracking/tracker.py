@@ -354,7 +354,8 @@ class Tracker:
         for i, (fit, used, verdict) in zip(idx, fits, strict=True):
             alts = assoc.alternatives[i][: self.settings.max_alternatives]
             if alts:
-                fit, used, verdict = self._arbitrate(i, views, (fit, used, verdict), alts)
+                fit, used, verdict = self._arbitrate(i, views, (fit, used, verdict), alts, picks[i],
+                                                     pos[i], ax[i])
             if fit is not None and not verdict:
                 self._fits[i] = fit
             results[i] = self._fit_result(i, fit, used, verdict)
@@ -411,8 +412,34 @@ class Tracker:
         return out
 
     def _arbitrate(self, i: int, views: list[ViewDetections],
-                   first: tuple[BandFit | None, list[int], str], alts: tuple[Hypothesis, ...]
+                   first: tuple[BandFit | None, list[int], str], alts: tuple[Hypothesis, ...],
+                   first_pick: dict[int, BandDetection], pos: F64, ax: F64
                    ) -> tuple[BandFit | None, list[int], str]:
+        """The first hypothesis's fit against its alternatives' (``first_pick``,
+        ``pos``, ``ax``: the first's bands and start). With the marker's radii held,
+        the readings are judged with them fitted as well: held at a radius, two
+        readings of a band merged with clutter can run together at one place that
+        neither is (a campaign's run saw one reported 3-5 mm off); where the fitted
+        radii say two places, the marker is not found."""
+        out = self._choose(i, views, first, alts)
+        name = self.models[i].name
+        if out[0] is None or out[2] or name not in self._held:
+            return out
+        held = self._held.pop(name)
+        try:
+            free_first = self._fit([i], [first_pick], pos[None], ax[None], warm=False)[0]
+            free = self._choose(i, views, free_first, alts)
+        finally:
+            self._held[name] = held
+        if free[0] is None and free[2].startswith("ambiguous"):
+            return None, out[1], f"{free[2]} (with its radii fitted; held, the two ran together)"
+        return out
+
+    def _choose(self, i: int, views: list[ViewDetections],
+                first: tuple[BandFit | None, list[int], str], alts: tuple[Hypothesis, ...]
+                ) -> tuple[BandFit | None, list[int], str]:
+        """Fit each alternative and keep the fit that fits best; two that fit at
+        places more than 2 mm apart are ambiguous."""
         tried = [first]
         for h in alts:
             p = self._picked(views, i, h)
