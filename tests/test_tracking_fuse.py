@@ -372,18 +372,10 @@ def test_held_radii_with_a_sigma_widen_the_sigmas_by_what_moving_them_moves_the_
     def fit(held):
         return refine_bands(cams, [model()], edges, centre[None] + 0.3, axis[None], held_radii_mm=[held])[0]
 
-    # (A sigma too small to matter: the same scales as the widened fit's.)
-    exact, widened = fit((15.0, 15.0, 1e-9)), fit((15.0, 15.0, 0.1))
+    exact, widened = fit((15.0, 15.0)), fit((15.0, 15.0, 0.1))
     # Still held, and fitted alike: only the uncertainty differs.
     assert widened.radius_mm == pytest.approx(15.0, abs=1e-6)
     np.testing.assert_allclose(widened.centre_mm, exact.centre_mm, atol=1e-6)
-    as_exact = fit((15.0, 15.0))
-    np.testing.assert_allclose(as_exact.centre_mm, exact.centre_mm, atol=1e-6)
-    # Held with a sigma, the rest of the covariance takes the held fits' own scales.
-    import ruanvision.tracking.fuse as fuse
-    ratio = (fuse._SIGMA_SCALE_POSITION_HELD / fuse._SIGMA_SCALE_POSITION) ** 2
-    np.testing.assert_allclose(exact.position_cov_mm2, ratio * as_exact.position_cov_mm2,
-                               rtol=1e-3, atol=1e-12)
     assert widened.radius_sigma_mm == pytest.approx(0.1, rel=1e-3)
     assert exact.radius_sigma_mm < 1e-3
     d = 0.01

@@ -143,16 +143,6 @@ _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # third Mitsuba sets' errors within 2 sigma: their axes' sigmas were too small.)
 _SIGMA_SCALE_POSITION = 0.77
 _SIGMA_SCALE_AXIS = 0.73
-# The same for a band whose radii are held with a sigma (a campaign's, measured at
-# its rest pose): the radii's part of what the fit misses is then gone, and the
-# held values' own error is counted apart (_held_shift). Measured likewise on the
-# same sets with each scene's radii held at the truth moved by one normal error
-# of 0.05 and of 0.08 mm, both radii together, with that sigma
-# (benchmarks/tracker_accuracy.py --held-radius), pooled: 70.0-72.2 / 94.5-97.0 %
-# per set and error within 1 / 2 sigma; held out, seeds 4 and 5: 67.9-75.8 /
-# 93.5-95.8 %. (With the scales above they were 74-78 / 96-97 %.)
-_SIGMA_SCALE_POSITION_HELD = 0.68
-_SIGMA_SCALE_AXIS_HELD = 0.69
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
@@ -1000,12 +990,10 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         C = C_iid + C_cr + Hi @ (S_fixed.T @ S_fixed) @ Hi
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
+        pos = C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2
+        ax = G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2
+        r_var = float(C[_R, _R]) * _SIGMA_SCALE_POSITION**2
         sig = float(prob.held_sigma[m])
-        k_pos, k_ax = (_SIGMA_SCALE_POSITION_HELD, _SIGMA_SCALE_AXIS_HELD) if sig > 0 else (
-            _SIGMA_SCALE_POSITION, _SIGMA_SCALE_AXIS)
-        pos = C[0:3, 0:3] * k_pos**2
-        ax = G @ C[3:5, 3:5] @ G.T * k_ax**2
-        r_var = float(C[_R, _R]) * k_pos**2
         if sig > 0:
             # Held radii measured with a sigma (already the benchmark's scale): the
             # band moves as the fit would move it with both radii that much larger.
