@@ -226,19 +226,20 @@ def test_near_readings_of_one_band_keep_the_best_fit_widened_and_far_ones_are_am
     monkeypatch.setattr(tracker_module, "axis_from_planes", lambda cams, start, dirs: np.array([[0.0, 0, 1]]))
     alternative = better
     monkeypatch.setattr(tracker, "_fit", lambda idx, picks, c0, u0, warm: [(alternative, [0, 1], "")])
-    fit, used, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    start, up = np.zeros(3), np.array([0.0, 0.0, 1.0])  # the first reading's start (its radii fitted: unused)
+    fit, used, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),), {}, start, up)
     assert verdict == "" and used == [0, 1]
     np.testing.assert_allclose(fit.centre_mm, better.centre_mm)
     np.testing.assert_allclose(fit.position_cov_mm2 - better.position_cov_mm2, 0.5 * np.outer(offset, offset),
                                atol=1e-12)
     # The first reading fitting better is kept, widened the same.
     alternative = dataclasses.replace(better, rms_px=2.0 * first.rms_px)
-    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),), {}, start, up)
     assert verdict == "" and np.allclose(fit.centre_mm, first.centre_mm)
     assert np.allclose(fit.position_cov_mm2 - first.position_cov_mm2, 0.5 * np.outer(offset, offset))
     # Far apart: ambiguous, not found.
     alternative = dataclasses.replace(first, centre_mm=first.centre_mm + np.array([3.0, 0.0, 0.0]))
-    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),))
+    fit, _, verdict = tracker._arbitrate(0, [], (first, [0, 1], ""), (object(),), {}, start, up)
     assert fit is None and verdict.startswith("ambiguous")
 
 
