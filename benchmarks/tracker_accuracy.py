@@ -6,6 +6,7 @@
     python benchmarks/tracker_accuracy.py --radius-sweep=-1,-0.5,0,0.5,1 [--source sim] [...]
     python benchmarks/tracker_accuracy.py --blur-sweep=1.5,3 [--source mitsuba] [...]
     python benchmarks/tracker_accuracy.py --held-radius 0.05 [...]
+    python benchmarks/tracker_accuracy.py --lossless [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -62,6 +63,10 @@ once at the rest pose and held for the run. Each scene's radii are held at the t
 moved by one error drawn for the scene (normal, MM sigma, both radii together: a rest
 pose's fit is off by about that much for the whole run), with MM as their sigma, which
 each frame's uncertainty then counts. The same figures and targets as above.
+
+``--lossless`` measures what the webcam's JPEG costs: the same realistic scenes (the same
+poses, cameras, light and deviations) with their frames kept lossless, on either source
+(Mitsuba's are rendered once more, as PNG). The same figures and targets as above.
 """
 
 from __future__ import annotations
@@ -153,11 +158,12 @@ def seen_by(rig: Rig, position_mm: np.ndarray, axis: np.ndarray, radius_mm: floa
 
 def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_tilt: float,
                realistic: bool, radius_off_mm: float | None = None,
-               sway_px: float | None = None) -> Iterator[BenchScene]:
+               sway_px: float | None = None, lossless: bool = False) -> Iterator[BenchScene]:
     """``radius_off_mm``: the rings stand exactly the rig's ring_thickness_mm proud and
     the body is off its diameter_mm by twice this, so that every band's radius is this
     far off the tracker's prior; ``sway_px``: the renderer's sway_blur_px (each frame's
-    blur drawn up to it); the scenes are otherwise those without them."""
+    blur drawn up to it); ``lossless``: the frames without the webcam's JPEG; the scenes
+    are otherwise those without them."""
     models = marker_models(base)
     for size in sizes:
         rng = np.random.default_rng([seed, size[0]])
@@ -171,6 +177,8 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
                                              body_diameter_offset_mm=2.0 * radius_off_mm)
             if sway_px is not None:
                 render = dataclasses.replace(render, sway_blur_px=sway_px)
+            if lossless:
+                render = dataclasses.replace(render, jpeg_quality=0)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
@@ -182,11 +190,13 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
 
 def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: int, preset: str,
                    cache: Path, spp: int, radius_off_mm: float | None = None,
-                   ring_thickness_mm: float = 0.0, blur_px: float | None = None) -> Iterator[BenchScene]:
+                   ring_thickness_mm: float = 0.0, blur_px: float | None = None,
+                   lossless: bool = False) -> Iterator[BenchScene]:
     """``radius_off_mm``: as for :func:`sim_scenes` (the rings ``ring_thickness_mm``
     proud, the body's diameter off by twice this); ``blur_px``: the fastest ring's travel
-    during the exposure, exactly; the realistic preset otherwise. (Each deviation has its
-    own random stream there: fixing one leaves the others as they were.)"""
+    during the exposure, exactly; ``lossless``: the frames saved as PNG, not as a webcam's
+    JPEG; the realistic preset otherwise. (Each deviation has its own random stream
+    there: fixing one leaves the others as they were.)"""
     sys.path.insert(0, str(HERE))
     import mitsuba_scenes as ms
 
@@ -198,6 +208,9 @@ def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: i
         if blur_px is not None:
             variant = f"blur{blur_px:.1f}"
             overrides = [f"motion_blur_px={blur_px:g}"]
+        if lossless:
+            variant = "nojpeg" if variant == preset else f"{variant}-nojpeg"
+            overrides = [*overrides, "jpeg_quality=0"]
         where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{variant}-seed{seed}-spp{spp}"
         out = ms.render_benchmark(rig_path, where, n, seed, size, preset=preset, spp=spp, overrides=overrides,
                                   log=lambda line: print(f"  mitsuba {line}", flush=True))
@@ -454,6 +467,9 @@ def main() -> None:
     ap.add_argument("--held-radius", type=float, default=None, metavar="MM",
                     help="hold the radii as a campaign does, at the truth off by a normal error of "
                          "this sigma per scene (both radii together), with it as their sigma")
+    ap.add_argument("--lossless", action="store_true",
+                    help="the same scenes with lossless frames, without the webcam's JPEG: what the "
+                         "compression costs")
     ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",
                     help="instead: the same scenes with this much motion blur (e.g. --blur-sweep=1.5,3; "
                          "0 is added): how far it moves the centres")
@@ -466,6 +482,10 @@ def main() -> None:
     if unknown:
         ap.error(f"--source: unknown source {sorted(unknown)[0]!r} (sim, mitsuba)")
     realistic = args.preset == "realistic"
+    if args.lossless and not realistic:
+        ap.error("--lossless: the ideal preset's frames are lossless already")
+    if args.lossless and (args.radius_sweep is not None or args.blur_sweep is not None):
+        ap.error("--lossless: measured by the main run only, not with --radius-sweep or --blur-sweep")
     if args.radius_sweep is not None:
         try:
             offsets = sorted({0.0, *(float(v) for v in args.radius_sweep.split(",") if v.strip())})
@@ -486,6 +506,7 @@ def main() -> None:
     if args.held_radius is not None and not (math.isfinite(args.held_radius) and 0 <= args.held_radius <= 2):
         ap.error(f"--held-radius: expected 0-2 mm, got {args.held_radius!r}")
     held = "" if args.held_radius is None else f"; radii held {args.held_radius:g} mm off (1 sigma)"
+    held += "; frames lossless (no webcam JPEG)" if args.lossless else ""
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread{held}")
     held_rng = np.random.default_rng(args.seed)
@@ -493,14 +514,15 @@ def main() -> None:
     t0 = time.perf_counter()
     for source in sources:
         if source == "sim":
-            scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, realistic)
+            scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, realistic,
+                                lossless=args.lossless)
         else:
             if not _mitsuba_installed():
                 verdicts.append(False)
                 continue
             rig_path = resolve_rig_path(args.rig)
             scenes = mitsuba_scenes(rig_path, sizes, args.mitsuba_scenes, args.seed, args.preset,
-                                    args.mitsuba_cache, args.spp)
+                                    args.mitsuba_cache, args.spp, lossless=args.lossless)
         rows = []
         for scene in scenes:
             rows += measure(scene, plain=source == "sim", held_mm=args.held_radius, rng=held_rng)
