@@ -13,7 +13,7 @@ from ruanvision.geometry.camera import cameras_from_rig
 from ruanvision.rig import parse_rig
 from ruanvision.sim.scenes import ideal_render, make_scene, marker_material_mm, pcc_shape
 from ruanvision.tracking import Tracker
-from ruanvision.tracking.detect import colour_groups, detect_view
+from ruanvision.tracking.detect import JPEG_BLOCK_RATIO, colour_groups, detect_view, jpeg_blocks
 from ruanvision.tracking.model import BODY_TOP, BOTTOM, SIDE, TOP, marker_models, reach_regions
 from tests.tracking_helpers import angle_deg, band_near, signed_distance_px, true_outline_px
 
@@ -566,3 +566,32 @@ def test_wrong_images_are_errors(sim_rig, setup):
                       ([[0]], "image array")):
         with pytest.raises(TrackingError, match=what):
             detect_view(bad, cams[0], groups, sim_rig.tracker)
+
+
+def test_a_jpeg_frame_is_told_from_a_lossless_one_by_its_blocks(sim_rig, scene, setup):
+    """The uncertainty's scales depend on it: the same lossless frame as JPEG (4:2:0 or
+    4:4:4, the quality of a webcam's and above) shows its 8x8 blocks; lossless, shifted
+    by a few pixels (no grid of its own) or blurred, it does not."""
+    cams, groups = setup
+    img = scene.images[cams[0].name]
+
+    def jpeg(image, quality, sampling=cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420):
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality,
+                                               cv2.IMWRITE_JPEG_SAMPLING_FACTOR, sampling])
+        assert ok
+        return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+    shifted = np.ascontiguousarray(np.roll(img, (3, 5), axis=(0, 1)))
+    lossless = [img, shifted, cv2.GaussianBlur(img, (0, 0), 1.0)]
+    for im in lossless:
+        assert jpeg_blocks(im) < 1.03
+    for q in (70, 85, 92):
+        assert jpeg_blocks(jpeg(img, q)) > JPEG_BLOCK_RATIO + 0.03, q
+    assert jpeg_blocks(jpeg(img, 85, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444)) > JPEG_BLOCK_RATIO + 0.03
+    # A flat frame has no edges to tell: taken as JPEG (the more generous sigmas).
+    assert jpeg_blocks(np.full_like(img, 128)) > JPEG_BLOCK_RATIO
+    # detect_view says so on every band it gives.
+    for im, expected in ((img, False), (jpeg(img, 80), True)):
+        view = detect_view(im, cams[0], groups, sim_rig.tracker)
+        bands = [d for c in view.candidates for d in c]
+        assert bands and all(d.jpeg is expected for d in bands)

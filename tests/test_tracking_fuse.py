@@ -438,3 +438,29 @@ def test_a_points_residual_depends_on_the_fit_alone_not_on_where_it_was_measured
         fresh = fuse._Problem(cams, [model()], edges, axis[None]).residuals(truth)
         worst = max(worst, float(np.abs(prob.residuals(truth) - fresh).max()))
     assert worst < 0.01
+
+
+def test_lossless_views_get_their_own_sigma_scales_a_jpeg_view_the_jpeg_ones():
+    """A marker seen only in lossless frames is fitted alike and its sigmas scaled by
+    the lossless scales; one JPEG view among its views keeps the JPEG scales."""
+    from ruanvision.tracking import fuse
+
+    rng = np.random.default_rng(3)
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis = np.array([6.0, -4.0, 95.0]), unit([0.3, -0.2, 1.0])
+    base = [synthetic_edges(c, i, centre, axis, 15.0, 3.0, 0.1, rng) for i, c in enumerate(cams)]
+
+    def fit(flags):
+        edges = [[ViewEdges(e.view, e.points_px, e.kinds, jpeg=f) for e, f in zip(base, flags, strict=True)]]
+        return refine_bands(cams, [model()], edges, centre[None] + 0.3, axis[None])[0]
+
+    jpeg, lossless, mixed = fit((True, True)), fit((False, False)), fit((True, False))
+    np.testing.assert_allclose(lossless.centre_mm, jpeg.centre_mm, atol=1e-9)
+    k_pos = (fuse._SIGMA_SCALE_POSITION_LOSSLESS / fuse._SIGMA_SCALE_POSITION) ** 2
+    k_ax = (fuse._SIGMA_SCALE_AXIS_LOSSLESS / fuse._SIGMA_SCALE_AXIS) ** 2
+    assert k_pos < 0.9 and k_ax < 0.9  # the lossless frames' scales are the smaller
+    np.testing.assert_allclose(lossless.position_cov_mm2, k_pos * jpeg.position_cov_mm2, rtol=1e-6)
+    np.testing.assert_allclose(lossless.axis_cov, k_ax * jpeg.axis_cov, rtol=1e-6)
+    assert lossless.radius_sigma_mm == pytest.approx(np.sqrt(k_pos) * jpeg.radius_sigma_mm, rel=1e-6)
+    np.testing.assert_allclose(mixed.position_cov_mm2, jpeg.position_cov_mm2, rtol=1e-9)
+    np.testing.assert_allclose(mixed.axis_cov, jpeg.axis_cov, rtol=1e-9)

@@ -356,3 +356,46 @@ def test_with_radii_held_two_readings_are_judged_with_the_radii_fitted_too(sim_r
     calls.clear()
     assert tracker._arbitrate(1, [], (held_fit, [0, 1], ""), ("alt",), {}, pos, ax)[2].startswith("ambiguous")
     assert calls == [(1, False, held_fit)]
+
+
+def test_a_cameras_encoding_is_decided_on_its_first_frames_and_scales_the_sigmas(sim_rig):
+    """The tracker tells a camera's JPEG frames from lossless ones by their blocks, on its
+    first frames, and keeps it (a stream does not change its encoding); a marker seen in
+    lossless frames only gets the lossless sigma scales."""
+    import cv2
+
+    from ruanvision.sim.scenes import ideal_render
+    from ruanvision.tracking import fuse
+
+    scene = make_scene(sim_rig, pcc_shape(sim_rig, [14.0, 22.0], [0.0, -120.0], [78.5, 75.0]),
+                       ideal_render(sim_rig.sim.render), seed=7)
+
+    def as_jpeg(images):
+        return {k: cv2.imdecode(cv2.imencode(".jpg", v, [cv2.IMWRITE_JPEG_QUALITY, 80])[1], cv2.IMREAD_COLOR)
+                for k, v in images.items()}
+
+    def bands_jpeg(result):
+        flags = {d.jpeg for ds in result.detections.values() for d in ds}
+        assert len(flags) == 1
+        return flags.pop()
+
+    lossless = Tracker(sim_rig)
+    first = [lossless.track(scene.images) for _ in range(3)]
+    assert all(m.found for r in first for m in r.markers)
+    assert not bands_jpeg(first[0])
+    # Decided: JPEG frames from the same cameras now are still taken for lossless ones.
+    assert not bands_jpeg(lossless.track(as_jpeg(scene.images)))
+    fresh = Tracker(sim_rig).track(scene.images)
+    jpeg = Tracker(sim_rig).track(as_jpeg(scene.images))
+    assert bands_jpeg(jpeg)
+    k = fuse._SIGMA_SCALE_POSITION_LOSSLESS / fuse._SIGMA_SCALE_POSITION
+    for a, b in zip(fresh.markers, first[0].markers, strict=True):
+        np.testing.assert_allclose(a.position_sigma_mm, b.position_sigma_mm, rtol=1e-9)
+    # The same frames fitted again with the JPEG scales: the sigmas larger by their ratio.
+    again = Tracker(sim_rig)
+    again._blocks = {cam: [float("inf")] * 3 for cam in scene.images}
+    widened = again.track(scene.images)
+    for a, b in zip(fresh.markers, widened.markers, strict=True):
+        np.testing.assert_allclose(a.position_mm, b.position_mm, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(a.position_sigma_mm), k * np.asarray(b.position_sigma_mm),
+                                   rtol=1e-6)

@@ -88,6 +88,8 @@ class BandDetection:
     # Cut out along the body from a blob it made with clutter of its colour:
     # its ends (and so its centre and length) are less sure than a free band's.
     cut_out: bool = False
+    # Whether its frame was JPEG-compressed (:func:`jpeg_blocks`).
+    jpeg: bool = True
 
     def with_marker(self, marker: str) -> BandDetection:
         return dataclasses.replace(self, marker=marker)
@@ -1019,7 +1021,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     centroid, area = _polygon_centroid(np.vstack([top_pts, bot_pts[::-1]]))
     return BandDetection("", camera, centre, across, length_px, med, angle, corners,
                          area, centroid, edge_pts, edge_kind, edge_group,
-                         np.clip(edge_step, 0.0, 1.0).astype(np.float32))
+                         np.clip(edge_step, 0.0, 1.0).astype(np.float32),
+                         jpeg=frame is None or frame.get("jpeg", True))
 
 
 def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:
@@ -1082,7 +1085,7 @@ def _polygon_centroid(poly: F64) -> tuple[F64, float]:
 def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup],
                 settings: TrackerSettings, *, rois: Mapping[int, tuple[int, int, int, int]] | None = None,
                 regions: Mapping[int, Reach] | None = None,
-                on_body: frozenset[int] = frozenset()) -> ViewDetections:
+                on_body: frozenset[int] = frozenset(), jpeg: bool | None = None) -> ViewDetections:
     """Every band-shaped blob of each colour group in one BGR uint8 image:
     candidates, not yet markers (which is which is for the views together to
     say, :mod:`~ruanvision.tracking.associate`).
@@ -1097,10 +1100,13 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
     on_body: groups whose candidates are looked for on the body too, however
     many the frame gave (the band cut out of a blob it makes with clutter of
     its colour behind it: for when the views did not agree on the others).
+    jpeg: whether the image is a JPEG frame (the bands say so, for their
+    uncertainty), else measured from it (:func:`jpeg_blocks`).
     """
     check_image(image, camera)
     base_px = camera.project(np.zeros((1, 3)))[0]
-    frame: dict[str, bool] = {}  # what one band tells of the whole image (its compression)
+    # What the whole image says of its compression, and one band of its colour's.
+    frame: dict[str, bool] = {"jpeg": jpeg_blocks(image) > JPEG_BLOCK_RATIO if jpeg is None else jpeg}
     cands_out: list[tuple[BandDetection, ...]] = []
     reasons: list[str] = []
     full: _Colours | None = None
@@ -1205,6 +1211,36 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         if hint:
             reasons = [r if not r or r.startswith("band cut") else f"{r}; {hint}" for r in reasons]
     return ViewDetections(camera.name, tuple(cands_out), tuple(reasons))
+
+
+# A frame whose brightness steps across its 8x8 block boundaries by this much
+# more than elsewhere is a JPEG. Measured (jpeg_blocks): webcam JPEG at quality
+# 70-90 from the simulator and Mitsuba, 1.09-5.05; the same frames lossless,
+# 0.94-1.04; quality 95, 1.10 and over, 96-98 down to 0.94. Nearer the lossless
+# frames' than the JPEGs': a lossless frame taken for a JPEG only gets the more
+# generous sigmas, and a JPEG under it is nearly lossless.
+JPEG_BLOCK_RATIO = 1.06
+_BLOCK_ROWS = 32  # every so many rows and columns of the image are read
+
+
+def jpeg_blocks(image: np.ndarray) -> float:
+    """How much more a BGR uint8 image's brightness steps across the boundaries of
+    JPEG's 8x8 blocks than between its other pixels (mean absolute difference of
+    neighbours, across rows and down columns): about 1 in a lossless frame, over
+    1.09 in a webcam's JPEG (the blocks are quantised apart); infinite in a flat one.
+    Reads every 32nd row and column only."""
+    rows = cv2.cvtColor(np.ascontiguousarray(image[::_BLOCK_ROWS]), cv2.COLOR_BGR2GRAY)
+    cols = cv2.cvtColor(np.ascontiguousarray(image[:, ::_BLOCK_ROWS]), cv2.COLOR_BGR2GRAY)
+    dx = cv2.absdiff(rows[:, 1:], rows[:, :-1])  # dx[:, j]: between columns j and j + 1
+    dy = cv2.absdiff(cols[1:], cols[:-1])
+    on_x, on_y = dx[:, 7::8], dy[7::8]  # between pixels 8k - 1 and 8k
+    across = int(on_x.sum(dtype=np.int64)) + int(on_y.sum(dtype=np.int64))
+    n_across = on_x.size + on_y.size
+    within = int(dx.sum(dtype=np.int64)) + int(dy.sum(dtype=np.int64)) - across
+    n_within = dx.size + dy.size - n_across
+    if within <= 0 or n_across == 0:
+        return math.inf  # nothing to tell by: taken for a JPEG
+    return (across / n_across) / (within / n_within)
 
 
 def _blob_rect(cand: _Candidate) -> tuple[F64, F64, float, float]:

@@ -143,6 +143,15 @@ _STEP_MM, _STEP_RAD = 0.01, 2e-4
 # third Mitsuba sets' errors within 2 sigma: their axes' sigmas were too small.)
 _SIGMA_SCALE_POSITION = 0.77
 _SIGMA_SCALE_AXIS = 0.73
+# The same for a marker whose views were all lossless frames (no JPEG blocks:
+# a camera's uncompressed mode, PNG files), where the runs' shifts, tilts and
+# bows above are smaller: with the JPEG frames' scales, 80-87 % of their errors
+# fell within 1 sigma and 98-100 % within 2. By the same rule on the same scenes
+# with their frames kept lossless (python benchmarks/tracker_accuracy.py
+# --lossless: the simulator's, and Mitsuba's --seed 1, and --seed 3 with 24
+# scenes at 1280x720), pooled; tested on --seed 2's, held out: 69 / 97 %.
+_SIGMA_SCALE_POSITION_LOSSLESS = 0.59
+_SIGMA_SCALE_AXIS_LOSSLESS = 0.52
 # How far a run of edge points may sit off the band's outline as a whole (px,
 # 1 sigma, each run independently): shading, a webcam's JPEG and light mixed
 # linearly but encoded in sRGB shift an edge by tenths of a pixel, whatever
@@ -188,6 +197,9 @@ class ViewEdges:
     groups: np.ndarray | None = None
     # (N,) 0-1, how sharply each point's edge steps: the fit weighs points by its square.
     steps: np.ndarray | None = None
+    # Whether the view's frame was JPEG-compressed (a webcam's MJPEG): the
+    # uncertainty's scales then count what its blocks do to the edges.
+    jpeg: bool = True
 
 
 @dataclass(frozen=True)
@@ -257,6 +269,8 @@ class _Problem:
                              else (1.0 / _HELD_SIGMA_MM, 1.0 / _HELD_SIGMA_MM)
                              for m, h in zip(models, held, strict=True)]).reshape(-1, 2)
         self.held = np.array([h is not None for h in held])
+        # Whether any of a marker's views was a JPEG frame (which scales its sigmas).
+        self.jpeg = np.array([any(e.jpeg for e in views) for views in edges], dtype=bool)
         self.R = np.stack([c.R for c in cameras])  # (V, 3, 3)
         self.t = np.stack([c.tvec_mm for c in cameras])  # (V, 3)
         self.u_ref = u_ref / np.linalg.norm(u_ref, axis=1, keepdims=True)
@@ -990,9 +1004,11 @@ def _covariances(prob: _Problem, x: F64) -> list[tuple[F64, F64, float]]:
         C = C_iid + C_cr + Hi @ (S_fixed.T @ S_fixed) @ Hi
         # The axis moves by omega_j x u per unit of its parameter j.
         G = np.column_stack([cross(omega[m, 0], u[m]), cross(omega[m, 1], u[m])])
-        pos = C[0:3, 0:3] * _SIGMA_SCALE_POSITION**2
-        ax = G @ C[3:5, 3:5] @ G.T * _SIGMA_SCALE_AXIS**2
-        r_var = float(C[_R, _R]) * _SIGMA_SCALE_POSITION**2
+        s_pos, s_ax = ((_SIGMA_SCALE_POSITION, _SIGMA_SCALE_AXIS) if prob.jpeg[m]
+                       else (_SIGMA_SCALE_POSITION_LOSSLESS, _SIGMA_SCALE_AXIS_LOSSLESS))
+        pos = C[0:3, 0:3] * s_pos**2
+        ax = G @ C[3:5, 3:5] @ G.T * s_ax**2
+        r_var = float(C[_R, _R]) * s_pos**2
         sig = float(prob.held_sigma[m])
         if sig > 0:
             # Held radii measured with a sigma (already the benchmark's scale): the

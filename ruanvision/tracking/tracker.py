@@ -28,7 +28,7 @@ from ..geometry.pcc import direction_deg, tilt_deg
 from ..rig import Rig
 from ..settings import TrackerSettings
 from .associate import Association, Hypothesis, associate
-from .detect import BandDetection, ViewDetections, colour_groups, detect_view
+from .detect import JPEG_BLOCK_RATIO, BandDetection, ViewDetections, colour_groups, detect_view, jpeg_blocks
 from .fuse import BandFit, ViewEdges, axis_from_planes, refine_bands, triangulate_centres
 from .model import band_boxes_px, cross, marker_models, reach_regions
 
@@ -140,6 +140,10 @@ class _Last:
     radii_mm: F64 = field(default_factory=lambda: np.full(2, np.nan))  # the band's, the body's
 
 
+# A camera's first frames that decide whether it delivers JPEG (Tracker._jpeg).
+_JPEG_FRAMES = 3
+
+
 class Tracker:
     """Tracks the rig's ring markers, frame after frame.
 
@@ -163,6 +167,9 @@ class Tracker:
         self._fits: dict[int, BandFit] = {}  # this frame's, by marker index
         # marker -> (band, body) radii held, mm, and their 1-sigma (0: none given)
         self._held: dict[str, tuple[float, float, float]] = {}
+        # camera -> how its first frames' 8x8 blocks stood out (jpeg_blocks): whether
+        # it delivers JPEG, decided once _JPEG_FRAMES frames have said so.
+        self._blocks: dict[str, list[float]] = {}
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole. Held
@@ -208,18 +215,19 @@ class Tracker:
         self._check_cameras(images)
         s = self.settings
         predicted = s.predict and bool(self._last)
-        views = self._detect(images, predicted)
+        jpeg = self._jpeg(images)
+        views = self._detect(images, predicted, jpeg=jpeg)
         assoc = self._associate(views)
         if predicted and any(h is None for h in assoc.chosen):
             # Searched near the last frame's bands and something is missing:
             # look at the whole frames before calling it lost.
-            views = self._detect(images, False)
+            views = self._detect(images, False, jpeg=jpeg)
             assoc = self._associate(views)
         lost = frozenset(self._colour_of[i] for i, h in enumerate(assoc.chosen) if h is None)
         if lost:
             # A band merged with clutter of its colour behind it can pass for a
             # band with the wrong ends: look for it on the body as well.
-            views = self._detect(images, False, on_body=lost)
+            views = self._detect(images, False, on_body=lost, jpeg=jpeg)
             assoc = self._associate(views)
         t1 = time.perf_counter()
 
@@ -254,13 +262,27 @@ class Tracker:
         timing = {"detect": t1 - t0, "fuse": t2 - t1, "refine": t3 - t2, "total": t3 - t0}
         return FrameResult(tuple(r for r in results if r is not None), detections, timing)
 
+    def _jpeg(self, images: Mapping[str, np.ndarray]) -> dict[str, bool]:
+        """Per camera, whether its frames are JPEG (a webcam's MJPEG): from the
+        median of its first few frames' block measure, then kept (a camera's
+        stream does not change its encoding)."""
+        out = {}
+        for cam in self.cameras:
+            seen = self._blocks.setdefault(cam.name, [])
+            if len(seen) < _JPEG_FRAMES:
+                seen.append(jpeg_blocks(images[cam.name]))
+            out[cam.name] = float(np.median(seen)) > JPEG_BLOCK_RATIO
+        return out
+
     def _detect(self, images: Mapping[str, np.ndarray], predicted: bool,
-                on_body: frozenset[int] = frozenset()) -> list[ViewDetections]:
+                on_body: frozenset[int] = frozenset(), jpeg: Mapping[str, bool] | None = None
+                ) -> list[ViewDetections]:
         views = []
         for c, cam in enumerate(self.cameras):
             rois = self._predict(cam) if predicted else None
             views.append(detect_view(images[cam.name], cam, self.groups, self.settings, rois=rois,
-                                     regions=self._regions[c], on_body=on_body))
+                                     regions=self._regions[c], on_body=on_body,
+                                     jpeg=None if jpeg is None else jpeg[cam.name]))
         return views
 
     def _associate(self, views: list[ViewDetections]) -> Association:
@@ -491,7 +513,8 @@ class Tracker:
         while pending:
             models = [self.models[i] for i in pending]
             edges = [[ViewEdges(c, pick_of[i][c].edge_points_px, pick_of[i][c].edge_kind,
-                                pick_of[i][c].edge_group, pick_of[i][c].edge_step) for c in use[i]]
+                                pick_of[i][c].edge_group, pick_of[i][c].edge_step, pick_of[i][c].jpeg)
+                      for c in use[i]]
                       for i in pending]
             start_c = np.array([start_of[i][0] for i in pending])
             start_u = np.array([start_of[i][1] for i in pending])
