@@ -178,6 +178,10 @@ def test_bad_input_is_an_error(scenes):
         tracker.track({**scene.images, "side": np.zeros((480, 640, 3), np.uint8)})
     with pytest.raises(TrackingError, match="mapping"):
         tracker.track([scene.images["front"]])  # type: ignore[arg-type]
+    # Refused before anything reads them (the block measure of a JPEG included).
+    for bad in (scene.images["side"].astype(np.float32), scene.images["side"][..., 0].copy()):
+        with pytest.raises(TrackingError, match="camera side: expected a BGR uint8 colour image"):
+            Tracker(scene.rig).track({**scene.images, "side": bad})
 
 
 def test_tracker_table_in_the_rig_file(sim_rig_text):

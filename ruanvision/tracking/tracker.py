@@ -28,7 +28,15 @@ from ..geometry.pcc import direction_deg, tilt_deg
 from ..rig import Rig
 from ..settings import TrackerSettings
 from .associate import Association, Hypothesis, associate
-from .detect import JPEG_BLOCK_RATIO, BandDetection, ViewDetections, colour_groups, detect_view, jpeg_blocks
+from .detect import (
+    JPEG_BLOCK_RATIO,
+    BandDetection,
+    ViewDetections,
+    check_image,
+    colour_groups,
+    detect_view,
+    jpeg_blocks,
+)
 from .fuse import BandFit, ViewEdges, axis_from_planes, refine_bands, triangulate_centres
 from .model import band_boxes_px, cross, marker_models, reach_regions
 
@@ -270,6 +278,7 @@ class Tracker:
         for cam in self.cameras:
             seen = self._blocks.setdefault(cam.name, [])
             if len(seen) < _JPEG_FRAMES:
+                check_image(images[cam.name], cam)  # (a bad image says so, and is not counted)
                 seen.append(jpeg_blocks(images[cam.name]))
             out[cam.name] = float(np.median(seen)) > JPEG_BLOCK_RATIO
         return out
