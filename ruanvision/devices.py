@@ -58,10 +58,13 @@ def expected_pwm_and_on_time(port: str) -> tuple[int, float]:
 
 def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str, int | str] | None = None,
                            replays: Mapping[str, str | Path] | None = None,
-                           speed: float | None = None) -> Hardware:
+                           speed: float | None = None,
+                           capture_formats: Mapping[str, str] | None = None) -> Hardware:
     """Driver, cameras, tracker and clock for a campaign on ``rig``.
 
-    Cameras: ``capture_devices`` (camera name -> OpenCV index or path), else
+    Cameras: ``capture_devices`` (camera name -> OpenCV index or path; the
+    pixel formats of ``capture_formats`` asked of them, and refused unless
+    given: the description journals what each delivers), else
     ``replays`` (camera name -> video or image folder), else the simulated
     cameras, which need ``port`` ``"sim"``. ``speed`` (robot seconds per wall
     second, default the rig's ``[campaign] sim_speed``) applies to the simulated
@@ -93,7 +96,8 @@ def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str,
             cameras = SimCameraSource(rig, robot, clock)
             cam_desc = "sim"
         elif capture_devices:
-            cameras = OpenCVCameras(rig, capture_devices, clock=clock)
+            live = OpenCVCameras(rig, capture_devices, clock=clock, formats=capture_formats)
+            cameras = live
             cam_desc = {k: str(v) for k, v in capture_devices.items()}
         else:
             assert replays
@@ -110,8 +114,11 @@ def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str,
         for fn in reversed(closers):
             fn()
 
+    description: dict[str, Any] = {"driver": port, "cameras": cam_desc, "speed": speed}
+    if capture_devices:
+        description["camera_formats"] = dict(live.formats)
     return Hardware(driver=driver, cameras=cameras, tracker=tracker, clock=clock,
-                    description={"driver": port, "cameras": cam_desc, "speed": speed}, close=close_all)
+                    description=description, close=close_all)
 
 
 def open_preview_streams(rig: Rig, *, port: str, capture_devices: Mapping[str, int | str] | None = None,

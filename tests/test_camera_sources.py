@@ -102,3 +102,33 @@ def test_assignments():
         parse_assignments(["front=0", "front=1"], "--replay")
     with pytest.raises(InputError, match="no camera named 'top'"):
         parse_assignments(["top=0"], "--replay", names=("front", "side"), rig_name="r")
+
+
+def test_a_pixel_format_is_asked_for_and_checked_and_journalled(tmp_path, sim_rig, frames):
+    """--camera-format: each capture device is asked for its format before its size, and a
+    device that gives another is refused with one line; what each delivers is recorded."""
+    from ruanvision import devices
+
+    for name in sim_rig.camera_names:
+        write_video(tmp_path / f"{name}.avi", [f[name] for f in frames])
+    paths = {n: str(tmp_path / f"{n}.avi") for n in sim_rig.camera_names}
+    cams = OpenCVCameras(sim_rig, paths, formats={"front": "MJPG"})
+    try:
+        assert cams.formats == {"front": "MJPG", "side": "MJPG"}  # a video file keeps its codec
+        assert set(cams.grab().images) == set(sim_rig.camera_names)
+    finally:
+        cams.close()
+    with pytest.raises(CameraError, match=r"camera 'side': device '.*side\.avi' gives MJPG, not YUYV, at "
+                                          r"1280x720 \(`ruanvision cameras list`"):
+        OpenCVCameras(sim_rig, paths, formats={"side": "YUYV"})
+    hw = devices.open_campaign_hardware(sim_rig, port="sim", capture_devices=paths)
+    try:
+        assert hw.description["camera_formats"] == {"front": "MJPG", "side": "MJPG"}
+        assert hw.description["cameras"] == paths
+    finally:
+        hw.close()
+    sim = devices.open_campaign_hardware(sim_rig, port="sim")
+    try:
+        assert "camera_formats" not in sim.description  # simulated cameras: no capture device
+    finally:
+        sim.close()

@@ -110,6 +110,9 @@ def test_sigterm_stops_with_springs_off_and_the_campaign_resumes(tmp_path):
     (["--resume", "{tmp}", "--frames", "2"], "--frames cannot change it"),
     (["--speed", "0"], "--speed must be positive"),
     (["--camera-device", "front=0", "--replay", "side=x"], "give one of them"),
+    (["--camera-format", "front=YUYV"], "it goes with --camera-device"),
+    (["--camera-device", "front=0", "--camera-device", "side=1", "--camera-format", "front=YUV"],
+     "a pixel format of four characters"),
     (["--port", "/dev/ttyNOPE", "--dry-run", "--configs", "A/0"], None),
 ])
 def test_flag_mistakes(tmp_path, capsys, argv, fragment):
@@ -121,6 +124,19 @@ def test_flag_mistakes(tmp_path, capsys, argv, fragment):
         main(["campaign", *argv])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and fragment in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["--camera-format", "top=YUYV"], "--camera-format 'top=YUYV': no camera named 'top'"),
+    (["--camera-format", "side=YUYV"], "--camera-format side=YUYV: camera 'side' has no --camera-device"),
+])
+def test_camera_format_mistakes_are_one_line_before_any_device_opens(tmp_path, capsys, argv, fragment):
+    # The devices do not exist: a format mistake is found before they are opened.
+    code = main(["campaign", "--out", str(tmp_path / "c"), "--camera-device", f"front={tmp_path}/none.avi",
+                 *(["--camera-device", f"side={tmp_path}/none.avi"] if "top" in argv[1] else []), *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and fragment in err and err.count("\n") == 1, err
+    assert not (tmp_path / "c").exists()
 
 
 # -- logs without a terminal, the estimate, the next step ------------------------------

@@ -30,7 +30,7 @@ from ..campaign.plan import (
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.records import StepRecord
 from ..campaign.runner import RunResult, Terminated
-from ..errors import CameraError, CampaignError, CampaignExists, DriverError
+from ..errors import CameraError, CampaignError, CampaignExists, DriverError, InputError
 from ..rig import Rig, resolve_rig
 from . import (
     USER_OS_ERRORS,
@@ -111,6 +111,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default: the rig's [driver] port)")
     h.add_argument("--camera-device", action="append", default=[], metavar="NAME=DEV",
                    help="use a capture device (index or path) for camera NAME; give one per camera")
+    h.add_argument("--camera-format", action="append", default=[], metavar="NAME=FOURCC",
+                   help="ask camera NAME's capture device for this pixel format (YUYV: uncompressed, "
+                        "which the tracker measures better than MJPG's JPEG frames) and refuse to run "
+                        "if it gives another; the journal records each camera's format either way")
     h.add_argument("--replay", action="append", default=[], metavar="NAME=PATH",
                    help="replay a video or image folder as camera NAME; give one per camera")
     h.add_argument("--speed", type=float,
@@ -190,6 +194,13 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         parser.error("--dry-run changes nothing: it does not go with the repairs")
     if args.camera_device and args.replay:
         parser.error("--camera-device and --replay both choose the cameras: give one of them")
+    if args.camera_format and not args.camera_device:
+        parser.error("--camera-format is asked of capture devices: it goes with --camera-device")
+    for item in args.camera_format:
+        code = item.partition("=")[2]
+        if code and (len(code) != 4 or not code.isascii() or not code.isprintable()):
+            parser.error(f"--camera-format {item}: expected a pixel format of four characters, e.g. "
+                         "front=YUYV or front=MJPG (`ruanvision cameras list` shows what a device accepts)")
     if args.plan == "standard" and args.duty_levels is not None:
         parser.error("--duty-levels needs --plan duty or --plan hysteresis")
     if args.plan == "hysteresis" and (args.configs or args.order or args.no_return_to_rest):
@@ -244,8 +255,13 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
     capture = {k: device_spec(v) for k, v in
                parse_assignments(args.camera_device, "--camera-device").items()}
     replays = parse_assignments(args.replay, "--replay")
+    formats = parse_assignments(args.camera_format, "--camera-format", value="FOURCC", example="front=YUYV",
+                                names=rig.camera_names, rig_name=rig.name)
+    for name, code in formats.items():
+        if name not in capture:
+            raise InputError(f"--camera-format {name}={code}: camera {name!r} has no --camera-device")
     return devices.open_campaign_hardware(rig, port=port, capture_devices=capture, replays=replays,
-                                          speed=args.speed)
+                                          speed=args.speed, capture_formats=formats)
 
 
 class ProgressBar:

@@ -37,8 +37,19 @@ def image_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def open_capture(device: int | str, size_px: tuple[int, int] | None = None) -> cv2.VideoCapture | None:
+def fourcc_text(code: float) -> str:
+    """OpenCV's CAP_PROP_FOURCC (a float holding 4 bytes) -> ``"MJPG"`` ("" when none)."""
+    v = int(code)
+    text = "".join(chr((v >> (8 * i)) & 0xFF) for i in range(4))
+    return text if v and text.isprintable() else ""
+
+
+def open_capture(device: int | str, size_px: tuple[int, int] | None = None,
+                 fourcc: str = "") -> cv2.VideoCapture | None:
     """An OpenCV capture of ``device`` (index, path or URL) at ``size_px``, or None if it does not open.
+    ``fourcc``: the pixel format to ask for first (``"YUYV"``, ``"MJPG"``; "" for the driver's
+    choice); whether the device gave it, :func:`fourcc_text` of its
+    ``CAP_PROP_FOURCC`` says.
 
     OpenCV logs every backend it tries on stderr; the caller's one-line error says it all.
     """
@@ -51,6 +62,8 @@ def open_capture(device: int | str, size_px: tuple[int, int] | None = None) -> c
     if not cap.isOpened():
         cap.release()
         return None
+    if fourcc:  # (before the size: V4L2 picks the sizes a format offers)
+        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*fourcc))
     if size_px is not None:
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, size_px[0])
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, size_px[1])
@@ -109,7 +122,8 @@ class OpenCVCameras:
     """
 
     def __init__(self, rig: Rig, devices: Mapping[str, int | str], *, clock: Clock | None = None,
-                 lock_exposure: bool = True, stale_frames: int = 2) -> None:
+                 lock_exposure: bool = True, stale_frames: int = 2,
+                 formats: Mapping[str, str] | None = None) -> None:
         missing = [c.name for c in rig.cameras if c.name not in devices]
         if missing:
             raise CameraError(f"no capture device given for camera {missing[0]!r}")
@@ -118,14 +132,25 @@ class OpenCVCameras:
         self.clock = clock or WallClock()
         self.stale_frames = stale_frames
         self._caps: dict[str, cv2.VideoCapture] = {}
+        #: Per camera, the pixel format it delivers as opened ("" where the device does not say).
+        self.formats: dict[str, str] = {}
+        want = dict(formats or {})
         try:
             for cam in rig.cameras:
                 dev = devices[cam.name]
-                cap = open_capture(dev, cam.size_px)
+                cap = open_capture(dev, cam.size_px, want.get(cam.name, ""))
                 if cap is None:
                     raise CameraError(f"camera {cam.name!r}: cannot open capture device {dev!r}")
                 self._caps[cam.name] = cap
                 configure_capture(cap, lock_exposure=lock_exposure)
+                got = fourcc_text(cap.get(cv2.CAP_PROP_FOURCC))
+                self.formats[cam.name] = got
+                asked = want.get(cam.name, "")
+                if asked and got != asked:
+                    w, h = cam.size_px
+                    gives = got or "a format it does not name"
+                    raise CameraError(f"camera {cam.name!r}: device {dev!r} gives {gives}, not {asked}, at "
+                                      f"{w}x{h} (`ruanvision cameras list` shows the formats it accepts)")
         except BaseException:
             self.close()
             raise

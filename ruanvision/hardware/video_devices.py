@@ -20,7 +20,7 @@ from typing import Any
 
 import cv2
 
-from .cameras import open_capture
+from .cameras import fourcc_text, open_capture
 
 SYSFS = Path("/sys/class/video4linux")
 DEV = Path("/dev")
@@ -55,13 +55,6 @@ class CaptureDevice:
                 "size_px": list(self.size_px) if self.size_px else None, "fourcc": self.fourcc,
                 "fps": self.fps, "sizes_px": [list(s) for s in self.sizes_px],
                 "formats": list(self.formats)}
-
-
-def fourcc_text(code: float) -> str:
-    """OpenCV's CAP_PROP_FOURCC (a float holding 4 bytes) -> ``"MJPG"`` ("" when none)."""
-    v = int(code)
-    text = "".join(chr((v >> (8 * i)) & 0xFF) for i in range(4))
-    return text if v and text.isprintable() else ""
 
 
 @contextlib.contextmanager
