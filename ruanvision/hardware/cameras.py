@@ -115,8 +115,9 @@ def check_frames(rig: Rig, images: Mapping[str, np.ndarray], where: str = "") ->
 class OpenCVCameras:
     """Capture devices (indices like ``0`` or paths like ``/dev/video2``) through OpenCV.
 
-    Sets the rig's resolution, locks exposure and white balance where the camera
-    allows it, drops buffered (stale) frames before each capture, and grabs every
+    Asks each device for its pixel format where ``formats`` names one (and refuses
+    one that gives another), sets the rig's resolution, locks exposure and white
+    balance where the camera allows it, drops buffered (stale) frames before each capture, and grabs every
     camera before retrieving any, so the views are as simultaneous as the
     hardware permits.
     """
