@@ -123,7 +123,8 @@ def open_campaign_hardware(rig: Rig, *, port: str, capture_devices: Mapping[str,
 
 def open_preview_streams(rig: Rig, *, port: str, capture_devices: Mapping[str, int | str] | None = None,
                          replays: Mapping[str, str | Path] | None = None,
-                         loop: bool = False) -> tuple[list[Stream], str]:
+                         loop: bool = False,
+                         capture_formats: Mapping[str, str] | None = None) -> tuple[list[Stream], str]:
     """Every camera of ``rig`` as a live stream (:mod:`ruanvision.hardware.streams`), and what
     they are, in words: ``capture_devices`` (camera -> index or path), else ``replays`` (camera
     -> video or image folder; ``loop`` starts them over), else the simulated cameras on the
@@ -148,7 +149,8 @@ def open_preview_streams(rig: Rig, *, port: str, capture_devices: Mapping[str, i
     try:
         for cam in rig.cameras:
             if capture_devices:
-                streams.append(device_stream(cam.name, capture_devices[cam.name], cam.size_px))
+                streams.append(device_stream(cam.name, capture_devices[cam.name], cam.size_px,
+                                             (capture_formats or {}).get(cam.name, "")))
             else:
                 assert replays
                 streams.append(file_stream(cam.name, replays[cam.name], loop=loop))

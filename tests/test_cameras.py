@@ -321,6 +321,27 @@ def test_a_capture_device_that_stops_ends_the_preview_with_status_1(tmp_path, ca
     assert has_footer(out)
 
 
+def test_a_pixel_format_the_device_does_not_give_is_refused_in_one_line(tmp_path, capsys, renders):
+    """--camera-format, as a campaign's: the device is asked for it, and one that gives
+    another (a video file gives its codec, MJPG) is refused, named, before anything streams."""
+    images, _ = renders["0/0"]
+    for cam in images:
+        write_video(tmp_path / f"{cam}.avi", [images[cam]] * 3)
+    out = tmp_path / "p.rrd"
+    devices_argv = ["--camera-device", f"front={tmp_path / 'front.avi'}",
+                    "--camera-device", f"side={tmp_path / 'side.avi'}"]
+    code = main(["cameras", "preview", *devices_argv, "--camera-format", "side=YUYV", "--save", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert re.search(r"camera 'side': device '\S+side\.avi' gives MJPG, not YUYV, at 1280x720", err)
+    assert not out.exists()
+    # Asked for what it gives, it streams.
+    code = main(["cameras", "preview", *devices_argv, "--camera-format", "side=MJPG", "--camera-format",
+                 "front=MJPG", "--fps", "0", "--frames", "1", "--save", str(out)])
+    assert code == 0, capsys.readouterr().err
+    assert has_footer(out)
+
+
 def test_preview_stops_cleanly_on_ctrl_c(tmp_path):
     out = tmp_path / "p.rrd"
     with subprocess.Popen([sys.executable, "-m", "ruanvision", "cameras", "preview", "--save", str(out)],
@@ -385,6 +406,7 @@ def test_preview_in_the_web_viewer_streams_to_it(tmp_path):
     (["--timeout", "0"], "--timeout must be positive"),
     (["--viewer-port", "9000", "--save", "x.rrd"], "--viewer-port goes with the viewer"),
     (["--web", "--save", "x.rrd"], "not allowed with argument"),
+    (["--camera-format", "front=YUYV"], "--camera-format is asked of capture devices"),
 ])
 def test_flag_mistakes(argv, fragment, capsys):
     with pytest.raises(SystemExit) as exc:

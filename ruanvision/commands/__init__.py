@@ -7,7 +7,7 @@ import contextlib
 import difflib
 import os
 import signal
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import FrameType
 
@@ -72,6 +72,30 @@ def parse_assignments(items: Sequence[str], flag: str, *, key: str = "CAMERA", v
                              f"(cameras: {', '.join(names)})")
         out[name] = val
     return out
+
+
+FOURCC_HINT = ("expected a pixel format of four characters, e.g. front=YUYV or front=MJPG "
+               "(`ruanvision cameras list` shows what a device accepts)")
+
+
+def bad_fourcc(item: str) -> bool:
+    """Whether a ``--camera-format NAME=FOURCC`` item's format is not four printable ASCII characters."""
+    code = item.partition("=")[2]
+    return bool(code) and (len(code) != 4 or not code.isascii() or not code.isprintable())
+
+
+def camera_formats(items: Sequence[str], capture: Mapping[str, object], names: Sequence[str],
+                   rig_name: str) -> dict[str, str]:
+    """``--camera-format NAME=FOURCC`` flags -> ``{"front": "YUYV"}``: cameras of the rig, each
+    with a ``--camera-device`` (``capture``); one-line errors that name the flag."""
+    formats = parse_assignments(items, "--camera-format", value="FOURCC", example="front=YUYV",
+                                names=names, rig_name=rig_name)
+    for name, code in formats.items():
+        if bad_fourcc(f"{name}={code}"):
+            raise InputError(f"--camera-format {name}={code}: {FOURCC_HINT}")
+        if name not in capture:
+            raise InputError(f"--camera-format {name}={code}: camera {name!r} has no --camera-device")
+    return formats
 
 
 def device_spec(value: str) -> int | str:

@@ -25,6 +25,7 @@ from ..rig import Rig, resolve_rig
 from . import (
     Stopped,
     add_rig_argument,
+    camera_formats,
     device_spec,
     parse_assignments,
     require_recording,
@@ -73,6 +74,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--camera-device", action="append", default=[], metavar="NAME=DEV",
                      help="a capture device (index or path, see `cameras list`) for camera NAME; "
                           "one per camera")
+    src.add_argument("--camera-format", action="append", default=[], metavar="NAME=FOURCC",
+                     help="ask camera NAME's capture device for this pixel format (YUYV: uncompressed; "
+                          "MJPG), as a campaign's --camera-format does, and refuse it if it gives another")
     src.add_argument("--replay", action="append", default=[], metavar="NAME=PATH",
                      help="replay a video or image folder as camera NAME; one per camera")
     src.add_argument("--loop", action="store_true", help="with --replay: start the replays over at "
@@ -135,6 +139,8 @@ def _check(args: argparse.Namespace) -> None:
         parser.error("--camera-device and --replay both choose the cameras: give one of them")
     if args.loop and not args.replay:
         parser.error("--loop goes with --replay")
+    if args.camera_format and not args.camera_device:
+        parser.error("--camera-format is asked of capture devices: it goes with --camera-device")
     if args.viewer_port is not None and args.save is not None:
         parser.error("--viewer-port goes with the viewer or --web, not --save")
     if args.frames is not None and args.frames < 1:
@@ -183,8 +189,10 @@ def run_preview(args: argparse.Namespace) -> int:
         args.camera_device, "--camera-device", names=rig.camera_names, rig_name=rig.name).items()}
     replays = parse_assignments(args.replay, "--replay", value="PATH", names=rig.camera_names,
                                 rig_name=rig.name)
+    formats = camera_formats(args.camera_format, capture, rig.camera_names, rig.name)
     streams, what = devices.open_preview_streams(rig, port=args.port or rig.driver.port,
-                                                 capture_devices=capture, replays=replays, loop=args.loop)
+                                                 capture_devices=capture, replays=replays, loop=args.loop,
+                                                 capture_formats=formats)
     cams = StreamSet(streams, stall_s=args.timeout)  # closes the streams, whatever happens next
     try:
         with stop_on_sigterm(), cams, _destination(args, rig) as (rec, viewer_alive, viewer):

@@ -30,11 +30,14 @@ from ..campaign.plan import (
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.records import StepRecord
 from ..campaign.runner import RunResult, Terminated
-from ..errors import CameraError, CampaignError, CampaignExists, DriverError, InputError
+from ..errors import CameraError, CampaignError, CampaignExists, DriverError
 from ..rig import Rig, resolve_rig
 from . import (
+    FOURCC_HINT,
     USER_OS_ERRORS,
     add_rig_argument,
+    bad_fourcc,
+    camera_formats,
     device_spec,
     parse_assignments,
     require_recording,
@@ -197,10 +200,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     if args.camera_format and not args.camera_device:
         parser.error("--camera-format is asked of capture devices: it goes with --camera-device")
     for item in args.camera_format:
-        code = item.partition("=")[2]
-        if code and (len(code) != 4 or not code.isascii() or not code.isprintable()):
-            parser.error(f"--camera-format {item}: expected a pixel format of four characters, e.g. "
-                         "front=YUYV or front=MJPG (`ruanvision cameras list` shows what a device accepts)")
+        if bad_fourcc(item):
+            parser.error(f"--camera-format {item}: {FOURCC_HINT}")
     if args.plan == "standard" and args.duty_levels is not None:
         parser.error("--duty-levels needs --plan duty or --plan hysteresis")
     if args.plan == "hysteresis" and (args.configs or args.order or args.no_return_to_rest):
@@ -255,11 +256,7 @@ def open_hardware(rig: Rig, args: argparse.Namespace) -> session.Hardware:
     capture = {k: device_spec(v) for k, v in
                parse_assignments(args.camera_device, "--camera-device").items()}
     replays = parse_assignments(args.replay, "--replay")
-    formats = parse_assignments(args.camera_format, "--camera-format", value="FOURCC", example="front=YUYV",
-                                names=rig.camera_names, rig_name=rig.name)
-    for name, code in formats.items():
-        if name not in capture:
-            raise InputError(f"--camera-format {name}={code}: camera {name!r} has no --camera-device")
+    formats = camera_formats(args.camera_format, capture, rig.camera_names, rig.name)
     return devices.open_campaign_hardware(rig, port=port, capture_devices=capture, replays=replays,
                                           speed=args.speed, capture_formats=formats)
 

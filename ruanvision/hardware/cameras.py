@@ -44,6 +44,14 @@ def fourcc_text(code: float) -> str:
     return text if v and text.isprintable() else ""
 
 
+def format_refused(camera: str, device: int | str, got: str, asked: str,
+                   size_px: tuple[int, int] | None) -> CameraError:
+    """The one-line error for a capture device that gives another pixel format than asked."""
+    at = f", at {size_px[0]}x{size_px[1]}" if size_px else ""
+    return CameraError(f"camera {camera!r}: device {device!r} gives {got or 'a format it does not name'}, "
+                       f"not {asked}{at} (`ruanvision cameras list` shows the formats it accepts)")
+
+
 def open_capture(device: int | str, size_px: tuple[int, int] | None = None,
                  fourcc: str = "") -> cv2.VideoCapture | None:
     """An OpenCV capture of ``device`` (index, path or URL) at ``size_px``, or None if it does not open.
@@ -148,10 +156,7 @@ class OpenCVCameras:
                 self.formats[cam.name] = got
                 asked = want.get(cam.name, "")
                 if asked and got != asked:
-                    w, h = cam.size_px
-                    gives = got or "a format it does not name"
-                    raise CameraError(f"camera {cam.name!r}: device {dev!r} gives {gives}, not {asked}, at "
-                                      f"{w}x{h} (`ruanvision cameras list` shows the formats it accepts)")
+                    raise format_refused(cam.name, dev, got, asked, cam.size_px)
         except BaseException:
             self.close()
             raise
@@ -314,13 +319,15 @@ class LiveCameraSource:
     at the rig's resolution, read frame after frame (labels: ``cameraINDEX#N``)."""
 
     def __init__(self, index: int | str, size_px: tuple[int, int] | None = None, *,
-                 configure: bool = False) -> None:
-        cap = open_capture(index, size_px)
+                 configure: bool = False, fourcc: str = "") -> None:
+        cap = open_capture(index, size_px, fourcc)
         if cap is None:
             raise CameraError(f"camera {index}: cannot open it (is it plugged in, or used by "
                               "another program?)")
         if configure:
             configure_capture(cap)
+        #: The pixel format it delivers as opened ("" where the device does not say).
+        self.fourcc = fourcc_text(cap.get(cv2.CAP_PROP_FOURCC))
         self._cap = cap
         self.index = index
         self._n = 0

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CameraError, CameraStopped
-from .cameras import CameraSource, FileStream, Frames, LiveCameraSource
+from .cameras import CameraSource, FileStream, Frames, LiveCameraSource, format_refused
 
 #: How long a stopping reader thread is waited for (a device read blocked in the driver is left).
 JOIN_TIMEOUT_S = 2.0
@@ -52,13 +52,18 @@ class Stream:
     what: str = ""  # the device or file, for messages
 
 
-def device_stream(camera: str, device: int | str, size_px: tuple[int, int] | None = None) -> Stream:
-    """A capture device as camera ``camera``, exposure locked as a campaign locks it."""
+def device_stream(camera: str, device: int | str, size_px: tuple[int, int] | None = None,
+                  fourcc: str = "") -> Stream:
+    """A capture device as camera ``camera``, exposure locked as a campaign locks it, asked for
+    the pixel format ``fourcc`` (refused if it gives another) where one is given."""
     try:
-        source = LiveCameraSource(device, size_px, configure=True)
+        source = LiveCameraSource(device, size_px, configure=True, fourcc=fourcc)
     except CameraError:
         raise CameraError(f"camera {camera!r}: cannot open capture device {device!r} (is it plugged "
                           "in, or used by another program?)") from None
+    if fourcc and source.fourcc != fourcc:
+        source.close()
+        raise format_refused(camera, device, source.fourcc, fourcc, size_px)
 
     def read() -> Mapping[str, np.ndarray] | None:
         try:
