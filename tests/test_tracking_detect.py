@@ -595,3 +595,26 @@ def test_a_jpeg_frame_is_told_from_a_lossless_one_by_its_blocks(sim_rig, scene, 
         view = detect_view(im, cams[0], groups, sim_rig.tracker)
         bands = [d for c in view.candidates for d in c]
         assert bands and all(d.jpeg is expected for d in bands)
+
+
+def test_a_jpeg_frame_is_measured_as_one_whatever_its_chroma_sampling(sim_rig, scene, setup, monkeypatch):
+    """4:2:2 (a UVC webcam's MJPEG) keeps the colour sharp down the columns, where the
+    colour-blur test looks; the frame's blocks still say JPEG, and its bands' edges are
+    then placed from brightness as a JPEG's are. A lossless frame's are not."""
+    from ruanvision.tracking import detect
+
+    calls = []
+    real = detect._luma_edges
+    monkeypatch.setattr(detect, "_luma_edges", lambda *a: calls.append(1) or real(*a))
+    cams, groups = setup
+    img = scene.images[cams[0].name]
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85, cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+                                         cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422])
+    assert ok
+    for im, jpeg in ((img, False), (cv2.imdecode(buf, cv2.IMREAD_COLOR), True)):
+        calls.clear()
+        view = detect_view(im, cams[0], groups, sim_rig.tracker)
+        bands = [d for c in view.candidates for d in c]
+        assert len(bands) == len(sim_rig.markers)
+        assert all(d.jpeg is jpeg for d in bands)
+        assert (len(calls) == len(bands)) if jpeg else not calls

@@ -395,11 +395,14 @@ def test_a_cameras_encoding_is_decided_on_its_first_frames_and_scales_the_sigmas
     k = fuse._SIGMA_SCALE_POSITION_LOSSLESS / fuse._SIGMA_SCALE_POSITION
     for a, b in zip(fresh.markers, first[0].markers, strict=True):
         np.testing.assert_allclose(a.position_sigma_mm, b.position_sigma_mm, rtol=1e-9)
-    # The same frames fitted again with the JPEG scales: the sigmas larger by their ratio.
+    # The same frames taken for JPEG ones: measured as a JPEG's (edges across the bands
+    # from brightness: within a tenth of a millimetre or so), with the JPEG scales'
+    # wider sigmas (about 1 / k as wide; the edges differ a little).
     again = Tracker(sim_rig)
     again._blocks = {cam: [float("inf")] * 3 for cam in scene.images}
     widened = again.track(scene.images)
+    assert bands_jpeg(widened)
     for a, b in zip(fresh.markers, widened.markers, strict=True):
-        np.testing.assert_allclose(a.position_mm, b.position_mm, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(a.position_sigma_mm), k * np.asarray(b.position_sigma_mm),
-                                   rtol=1e-6)
+        assert np.linalg.norm(a.position_mm - b.position_mm) < 0.2
+        ratio = float(np.mean(np.asarray(b.position_sigma_mm) / np.asarray(a.position_sigma_mm)))
+        assert 0.8 / k < ratio < 1.25 / k, ratio

@@ -815,10 +815,18 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
         raise _Rejected("not band-shaped: uneven thickness")
     if med > settings.max_thickness_ratio * group.thickness_ratio * length + 2.0:
         raise _Rejected(f"not band-shaped: {med:.0f} px thick for {length:.0f} px long")
+    # A JPEG frame (its 8x8 blocks show) is measured as one whatever its chroma
+    # sampling: 4:2:2, many UVC webcams' MJPEG, keeps the colour at full resolution
+    # down the columns, across a band's top and bottom edges, where the test below
+    # looks, and passed for lossless in 72 % of the simulator's frames encoded so.
+    # Measured as JPEG, those frames give 0.118 mm and 0.232 deg at 1280x720, against
+    # 0.126 mm and 0.269 deg (scratch runs of 30 scenes); 4:2:0 frames and Mitsuba's
+    # hardly change (those the test missed: 13 % of the simulator's).
     if frame is not None and "blurred" in frame:
         blurred = frame["blurred"]
     else:
-        blurred = settings.luma_edges and _colour_blurred(across_luma, prof, r_pos, f_pos, even)
+        blurred = settings.luma_edges and (bool(frame is not None and frame.get("jpeg", False))
+                                           or _colour_blurred(across_luma, prof, r_pos, f_pos, even))
         if frame is not None:
             frame["blurred"] = blurred
     # The edge points the fit gets; the band's shape and rectangle keep the
