@@ -7,6 +7,7 @@
     python benchmarks/tracker_accuracy.py --blur-sweep=1.5,3 [--source mitsuba] [...]
     python benchmarks/tracker_accuracy.py --held-radius 0.05 [...]
     python benchmarks/tracker_accuracy.py --lossless [...]
+    python benchmarks/tracker_accuracy.py --source sim --jpeg-chroma 4:2:2 [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -67,6 +68,8 @@ each frame's uncertainty then counts. The same figures and targets as above.
 ``--lossless`` measures what the webcam's JPEG costs: the same realistic scenes (the same
 poses, cameras, light and deviations) with their frames kept lossless, on either source
 (Mitsuba's are rendered once more, as PNG). The same figures and targets as above.
+``--jpeg-chroma 4:2:2`` (or 4:4:4), the simulator's only: its webcam JPEG with that chroma
+sampling, as some UVC webcams send their MJPEG.
 """
 
 from __future__ import annotations
@@ -158,12 +161,14 @@ def seen_by(rig: Rig, position_mm: np.ndarray, axis: np.ndarray, radius_mm: floa
 
 def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_tilt: float,
                realistic: bool, radius_off_mm: float | None = None,
-               sway_px: float | None = None, lossless: bool = False) -> Iterator[BenchScene]:
+               sway_px: float | None = None, lossless: bool = False,
+               jpeg_chroma: str | None = None) -> Iterator[BenchScene]:
     """``radius_off_mm``: the rings stand exactly the rig's ring_thickness_mm proud and
     the body is off its diameter_mm by twice this, so that every band's radius is this
     far off the tracker's prior; ``sway_px``: the renderer's sway_blur_px (each frame's
-    blur drawn up to it); ``lossless``: the frames without the webcam's JPEG; the scenes
-    are otherwise those without them."""
+    blur drawn up to it); ``lossless``: the frames without the webcam's JPEG;
+    ``jpeg_chroma``: its chroma sampling ("4:2:2": some UVC webcams'); the scenes are
+    otherwise those without them."""
     models = marker_models(base)
     for size in sizes:
         rng = np.random.default_rng([seed, size[0]])
@@ -179,6 +184,8 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
                 render = dataclasses.replace(render, sway_blur_px=sway_px)
             if lossless:
                 render = dataclasses.replace(render, jpeg_quality=0)
+            if jpeg_chroma is not None:
+                render = dataclasses.replace(render, jpeg_chroma=jpeg_chroma)
             shape = random_shape(rig, rng, max_tilt)
             scene = make_scene(rig, shape, render, seed=int(rng.integers(0, 2**31 - 1)))
             truth = [TruthMarker(m.name, scene.positions_mm[i], scene.axes[i], float(scene.radii_mm[i]),
@@ -470,6 +477,9 @@ def main() -> None:
     ap.add_argument("--lossless", action="store_true",
                     help="the same scenes with lossless frames, without the webcam's JPEG: what the "
                          "compression costs")
+    ap.add_argument("--jpeg-chroma", choices=("4:2:0", "4:2:2", "4:4:4"), default=None,
+                    help="the simulator's webcam JPEG with this chroma sampling (4:2:2: some UVC "
+                         "webcams' MJPEG; Mitsuba's scenes are 4:2:0) (default: 4:2:0)")
     ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",
                     help="instead: the same scenes with this much motion blur (e.g. --blur-sweep=1.5,3; "
                          "0 is added): how far it moves the centres")
@@ -486,6 +496,15 @@ def main() -> None:
         ap.error("--lossless: the ideal preset's frames are lossless already")
     if args.lossless and (args.radius_sweep is not None or args.blur_sweep is not None):
         ap.error("--lossless: measured by the main run only, not with --radius-sweep or --blur-sweep")
+    if args.jpeg_chroma is not None:
+        if args.lossless or not realistic:
+            ap.error("--jpeg-chroma: the realistic preset's JPEG frames only "
+                     "(not --lossless or --preset ideal)")
+        if args.radius_sweep is not None or args.blur_sweep is not None:
+            ap.error("--jpeg-chroma: measured by the main run only, not with --radius-sweep or --blur-sweep")
+        if "mitsuba" in sources and args.jpeg_chroma != "4:2:0":
+            ap.error("--jpeg-chroma: the simulator's frames only (Mitsuba's scenes are 4:2:0): "
+                     "add --source sim")
     if args.radius_sweep is not None:
         try:
             offsets = sorted({0.0, *(float(v) for v in args.radius_sweep.split(",") if v.strip())})
@@ -507,6 +526,7 @@ def main() -> None:
         ap.error(f"--held-radius: expected 0-2 mm, got {args.held_radius!r}")
     held = "" if args.held_radius is None else f"; radii held {args.held_radius:g} mm off (1 sigma)"
     held += "; frames lossless (no webcam JPEG)" if args.lossless else ""
+    held += f"; the webcam's JPEG {args.jpeg_chroma}" if args.jpeg_chroma else ""
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread{held}")
     held_rng = np.random.default_rng(args.seed)
@@ -515,7 +535,7 @@ def main() -> None:
     for source in sources:
         if source == "sim":
             scenes = sim_scenes(base, sizes, args.scenes, args.seed, args.max_tilt, realistic,
-                                lossless=args.lossless)
+                                lossless=args.lossless, jpeg_chroma=args.jpeg_chroma)
         else:
             if not _mitsuba_installed():
                 verdicts.append(False)

@@ -29,6 +29,9 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 NAME_RULE = ("1 to 64 ASCII letters, digits, '_' or '-', starting with a letter or a digit "
              "(names become file names and recording paths)")
 
+#: The simulated webcam's JPEG chroma samplings ([sim.render] jpeg_chroma).
+JPEG_CHROMA = ("4:2:0", "4:2:2", "4:4:4")
+
 # Limits on the rig's numbers beyond the contract's types: values past them are
 # mistakes (a typo, a unit slip), not rigs, and some would overflow or hang later.
 MAX_SEGMENTS = 6  # 7**6 = 117,649 configurations; 7**7 took 86 s and 0.6 GB to plan
@@ -367,6 +370,9 @@ def _check_sim(top: TableReader, sim: SimSettings, robot: RobotSpec) -> None:
                      f"its length ({rest:g} mm); the values are millimetres")
     if math.fsum(v * v for v in sim.render.light_dir) < 1e-12:
         top.fail("sim.render.light_dir", "must not be the zero vector")
+    if sim.render.jpeg_chroma not in JPEG_CHROMA:
+        top.fail("sim.render.jpeg_chroma", f"expected one of {', '.join(repr(c) for c in JPEG_CHROMA)}, "
+                                           f"got {sim.render.jpeg_chroma!r}")
 
 
 def _check_model(top: TableReader, model: ModelSettings, robot: RobotSpec) -> None:

@@ -49,8 +49,11 @@ class SimRenderSettings:
     body_diameter_offset_mm: float = setting(
         0.4, "the cast body's diameter minus the rig's diameter_mm", minimum=-5.0, maximum=5.0)
     jpeg_quality: int = setting(
-        85, "frames as a USB webcam delivers them: JPEG of this quality with 4:2:0 chroma "
+        85, "frames as a USB webcam delivers them: JPEG of this quality with jpeg_chroma "
             "(0 = lossless)", minimum=0, maximum=100)
+    jpeg_chroma: str = setting(
+        "4:2:0", "the JPEG's chroma sampling: '4:2:0' (most webcams' MJPEG: colour at half "
+                 "resolution each way), '4:2:2' (some UVC webcams': half across only) or '4:4:4'")
     sway_blur_px: float = setting(
         1.0, "largest motion blur of the robot's sway during an exposure, pixels (0 = none)",
         minimum=0.0, maximum=20.0)

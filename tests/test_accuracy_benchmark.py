@@ -46,3 +46,15 @@ def test_lossless_scenes_are_the_same_scenes_without_the_webcams_jpeg():
                                - cv2.cvtColor(ib, cv2.COLOR_BGR2GRAY).astype(np.float64)).mean()
             assert luma_diff < 3.0
             assert _chroma_detail(ib) > 3.0 * _chroma_detail(ia)
+
+
+def test_the_jpegs_chroma_sampling_changes_the_frames_alone():
+    rig = resolve_rig(None)
+    args = (rig, [(640, 360)], 1, 3, 50.0, True)
+    (a,), (b,) = list(ta.sim_scenes(*args)), list(ta.sim_scenes(*args, jpeg_chroma="4:2:2"))
+    for ta_m, tb_m in zip(a.truth, b.truth, strict=True):
+        np.testing.assert_allclose(ta_m.position_mm, tb_m.position_mm, atol=1e-12)
+    for cam in a.rig.camera_names:
+        ya, yb = (cv2.cvtColor(x.images[cam], cv2.COLOR_BGR2YCrCb).astype(np.float64) for x in (a, b))
+        assert np.abs(ya[..., 0] - yb[..., 0]).mean() < 1.0  # the same brightness
+        assert np.abs(ya[..., 1:] - yb[..., 1:]).max() > 10  # the colour sampled otherwise

@@ -172,6 +172,19 @@ def test_frames_come_as_a_webcams_jpeg(sim_rig):
     again = SimCameras(sim_rig, settings, seed=3).render(shape)["front"]
     assert np.abs(again.astype(int) - lossless.astype(int)).mean() < 3.0
 
+    # 4:2:2 (some UVC webcams' MJPEG): the colour at half resolution across only, nearer
+    # the frame halved across than halved both ways; 4:2:0's the other way round (the
+    # red chroma, Cr: the band here is red).
+    j422 = webcam_jpeg(lossless, 80, "4:2:2")
+    half_x = cv2.resize(cv2.resize(raw, (64, 64), interpolation=cv2.INTER_AREA), (128, 64),
+                        interpolation=cv2.INTER_LINEAR)
+    for img, nearer, farther in ((j422, half_x, half), (jpeg, half, half_x)):
+        got = ycc(img)
+        near, far = np.abs(got - nearer).mean(axis=(0, 1)), np.abs(got - farther).mean(axis=(0, 1))
+        assert near[1] < 0.97 * far[1], (near, far)
+    chroma = dataclasses.replace(settings, jpeg_chroma="4:2:2")
+    np.testing.assert_array_equal(SimCameras(sim_rig, chroma, seed=3).render(shape)["front"], j422)
+
 
 def test_sway_blur_kernel_is_a_centred_line_of_its_length():
     for length, angle in ((0.6, 0.0), (2.0, 0.4), (3.0, 1.2)):

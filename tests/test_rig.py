@@ -80,6 +80,8 @@ CASES = [
      "unknown key"),
     ("sim render type", "baudrate = 115200", "baudrate = 115200\n[sim.render]\nnoise_std = true",
      "sim.render.noise_std", "expected a number"),
+    ("sim jpeg chroma", "baudrate = 115200", 'baudrate = 115200\n[sim.render]\njpeg_chroma = "4:1:1"',
+     "sim.render.jpeg_chroma", "expected one of '4:2:0', '4:2:2', '4:4:4', got '4:1:1'"),
     ("sim rows", "baudrate = 115200", "baudrate = 115200\n[sim]\nspring_bend_deg = [[1.0, 2.0, 3.0]]",
      "sim.spring_bend_deg", "2 rows"),
     ("sim pair rows", "baudrate = 115200",

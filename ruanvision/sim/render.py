@@ -394,16 +394,20 @@ class CameraRenderer:
         # convertScaleAbs saturates at 255 but mirrors negatives: clamp those first.
         out = cv2.convertScaleAbs(cv2.max(img, 0.0), alpha=float(gain))
         if s.jpeg_quality > 0:
-            out = webcam_jpeg(out, s.jpeg_quality)
+            out = webcam_jpeg(out, s.jpeg_quality, s.jpeg_chroma)
         return out
 
 
-def webcam_jpeg(image: np.ndarray, quality: int) -> np.ndarray:
+_SAMPLING = {"4:2:0": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, "4:2:2": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+             "4:4:4": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444}
+
+
+def webcam_jpeg(image: np.ndarray, quality: int, chroma: str = "4:2:0") -> np.ndarray:
     """``image`` (BGR uint8) as a USB webcam's MJPEG delivers it: JPEG with 4:2:0
-    chroma (colour at half resolution each way), decoded again."""
+    chroma (colour at half resolution each way; ``chroma`` "4:2:2": half across
+    only, as some UVC webcams send it; "4:4:4": full), decoded again."""
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality),
-                                           cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
-                                           cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420])
+                                           cv2.IMWRITE_JPEG_SAMPLING_FACTOR, _SAMPLING[chroma]])
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 BGR image
         raise RuntimeError("cv2.imencode failed on a rendered frame")
     return np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), dtype=np.uint8)
