@@ -816,7 +816,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     if med > settings.max_thickness_ratio * group.thickness_ratio * length + 2.0:
         raise _Rejected(f"not band-shaped: {med:.0f} px thick for {length:.0f} px long")
     # A JPEG frame (its 8x8 blocks show) is measured as one whatever its chroma
-    # sampling: 4:2:2, many UVC webcams' MJPEG, keeps the colour at full resolution
+    # sampling: 4:2:2, some UVC webcams' MJPEG, keeps the colour at full resolution
     # down the columns, across a band's top and bottom edges, where the test below
     # looks, and passed for lossless in 72 % of the simulator's frames encoded so.
     # Measured as JPEG, those frames give 0.118 mm and 0.232 deg at 1280x720, against
