@@ -78,10 +78,9 @@ FOURCC_HINT = ("expected a pixel format of four characters, e.g. front=YUYV or f
                "(`ruanvision cameras list` shows what a device accepts)")
 
 
-def bad_fourcc(item: str) -> bool:
-    """Whether a ``--camera-format NAME=FOURCC`` item's format is not four printable ASCII characters."""
-    code = item.partition("=")[2]
-    return bool(code) and (len(code) != 4 or not code.isascii() or not code.isprintable())
+def bad_fourcc(code: str) -> bool:
+    """Whether a pixel format (``--camera-format NAME=FOURCC``'s) is not four printable ASCII characters."""
+    return len(code) != 4 or not code.isascii() or not code.isprintable()
 
 
 def camera_formats(items: Sequence[str], capture: Mapping[str, object], names: Sequence[str],
@@ -91,7 +90,7 @@ def camera_formats(items: Sequence[str], capture: Mapping[str, object], names: S
     formats = parse_assignments(items, "--camera-format", value="FOURCC", example="front=YUYV",
                                 names=names, rig_name=rig_name)
     for name, code in formats.items():
-        if bad_fourcc(f"{name}={code}"):
+        if bad_fourcc(code):
             raise InputError(f"--camera-format {name}={code}: {FOURCC_HINT}")
         if name not in capture:
             raise InputError(f"--camera-format {name}={code}: camera {name!r} has no --camera-device")

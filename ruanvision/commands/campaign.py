@@ -200,7 +200,8 @@ def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
     if args.camera_format and not args.camera_device:
         parser.error("--camera-format is asked of capture devices: it goes with --camera-device")
     for item in args.camera_format:
-        if bad_fourcc(item):
+        code = item.partition("=")[2]
+        if code and bad_fourcc(code):  # (an item without one is parse_assignments's to refuse)
             parser.error(f"--camera-format {item}: {FOURCC_HINT}")
     if args.plan == "standard" and args.duty_levels is not None:
         parser.error("--duty-levels needs --plan duty or --plan hysteresis")

@@ -822,11 +822,11 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     # Measured as JPEG, those frames give 0.118 mm and 0.232 deg at 1280x720, against
     # 0.126 mm and 0.269 deg (scratch runs of 30 scenes); 4:2:0 frames and Mitsuba's
     # hardly change (those the test missed: 13 % of the simulator's).
+    jpeg = frame is None or frame["jpeg"]  # (told nothing of the frame: taken for a JPEG)
     if frame is not None and "blurred" in frame:
         blurred = frame["blurred"]
     else:
-        blurred = settings.luma_edges and (bool(frame is not None and frame.get("jpeg", False))
-                                           or _colour_blurred(across_luma, prof, r_pos, f_pos, even))
+        blurred = settings.luma_edges and (jpeg or _colour_blurred(across_luma, prof, r_pos, f_pos, even))
         if frame is not None:
             frame["blurred"] = blurred
     # The edge points the fit gets; the band's shape and rectangle keep the
@@ -1029,8 +1029,7 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     centroid, area = _polygon_centroid(np.vstack([top_pts, bot_pts[::-1]]))
     return BandDetection("", camera, centre, across, length_px, med, angle, corners,
                          area, centroid, edge_pts, edge_kind, edge_group,
-                         np.clip(edge_step, 0.0, 1.0).astype(np.float32),
-                         jpeg=frame is None or frame.get("jpeg", True))
+                         np.clip(edge_step, 0.0, 1.0).astype(np.float32), jpeg=jpeg)
 
 
 def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:

@@ -284,14 +284,14 @@ class Tracker:
         return out
 
     def _detect(self, images: Mapping[str, np.ndarray], predicted: bool,
-                on_body: frozenset[int] = frozenset(), jpeg: Mapping[str, bool] | None = None
+                on_body: frozenset[int] = frozenset(), *, jpeg: Mapping[str, bool]
                 ) -> list[ViewDetections]:
         views = []
         for c, cam in enumerate(self.cameras):
             rois = self._predict(cam) if predicted else None
             views.append(detect_view(images[cam.name], cam, self.groups, self.settings, rois=rois,
                                      regions=self._regions[c], on_body=on_body,
-                                     jpeg=None if jpeg is None else jpeg[cam.name]))
+                                     jpeg=jpeg[cam.name]))
         return views
 
     def _associate(self, views: list[ViewDetections]) -> Association:
