@@ -74,7 +74,7 @@ def parse_assignments(items: Sequence[str], flag: str, *, key: str = "CAMERA", v
     return out
 
 
-FOURCC_HINT = ("expected a pixel format of four characters, e.g. front=YUYV or front=MJPG "
+FOURCC_HINT = ("expected a pixel format of four characters, e.g. YUYV or MJPG "
                "(`ruanvision cameras list` shows what a device accepts)")
 
 

@@ -45,9 +45,9 @@ from ..calibrate.poses import BoardPose, rotation_angle_deg
 from ..calibrate.rigfile import changed_lines, is_shipped, update_cameras, write_text_atomic
 from ..errors import InputError
 from ..geometry.camera import Camera, CameraGroup
-from ..hardware.cameras import IMAGE_SUFFIXES, LiveCameraSource, VideoFileSource, image_files
+from ..hardware.cameras import IMAGE_SUFFIXES, LiveCameraSource, VideoFileSource, format_refused, image_files
 from ..rig import Rig, resolve_rig, resolve_rig_path
-from . import add_rig_argument, parse_assignments
+from . import FOURCC_HINT, add_rig_argument, bad_fourcc, device_spec, parse_assignments
 
 #: A recalibrated camera this far from its previous pose deserves a second look.
 MOVED_WARNING_MM = 20.0
@@ -84,10 +84,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--video", metavar="PATH", help="a video file of the board being moved")
     src.add_argument("--every", type=int, default=5, metavar="N",
                      help="with --video: look at every Nth frame")
-    src.add_argument("--live", type=int, metavar="INDEX",
-                     help="a live camera (cv2.VideoCapture index): views are captured with guidance "
-                          "until the targets are met; Ctrl-C stops early and calibrates from the "
-                          "views so far")
+    src.add_argument("--live", type=device_spec, metavar="DEVICE",
+                     help="a live camera (a cv2.VideoCapture index, or a device path such as "
+                          "/dev/video2): views are captured with guidance until the targets are met; "
+                          "Ctrl-C stops early and calibrates from the views so far")
+    src.add_argument("--camera-format", metavar="FOURCC", default="",
+                     help="with --live: ask the camera for this pixel format (e.g. YUYV, MJPG) and "
+                          "refuse it if it gives another; calibrate in the format the campaign "
+                          "takes (its --camera-format), as a webcam may crop or scale its formats "
+                          "differently")
     src.add_argument("--max-frames", type=int, default=None, metavar="N",
                      help="with --video/--live: stop after N frames (default: no limit)")
     src.add_argument("--still-px", type=float, default=CapturePolicy.still_px, metavar="PX",
@@ -307,6 +312,10 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     for flag, value in (("--max-frames", args.max_frames), ("--target-views", args.target_views)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be at least 1, got {value!r}")
+    if args.camera_format and args.live is None:
+        raise InputError("--camera-format is asked of a live camera: it goes with --live")
+    if args.camera_format and bad_fourcc(args.camera_format):
+        raise InputError(f"--camera-format {args.camera_format}: {FOURCC_HINT}")
     rig_path = resolve_rig_path(args.rig)
     rig = resolve_rig(args.rig)
     spec = rig.camera(args.camera)
@@ -325,7 +334,12 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         if args.video is not None:
             source = VideoFileSource(args.video, args.every)
         else:
-            source = LiveCameraSource(args.live, spec.size_px)
+            camera = LiveCameraSource(args.live, spec.size_px, fourcc=args.camera_format)
+            if args.camera_format and camera.fourcc != args.camera_format:
+                camera.close()
+                raise format_refused(args.camera, args.live, camera.fourcc, args.camera_format,
+                                     spec.size_px)
+            source = camera
         live = args.live is not None
         policy = CapturePolicy(
             min_views=max(args.target_views, args.min_views),

@@ -117,6 +117,29 @@ def test_intrinsics_from_a_video(capsys, lab: Path, chess_scene, tmp_path: Path)
         "--every", "0", "--rig", str(lab), "--dry-run")
 
 
+def test_intrinsics_live_asks_for_a_pixel_format(capsys, lab: Path, chess_scene, tmp_path: Path) -> None:
+    # A video file stands in for the capture device (OpenCV reads its codec, MJPG, as the
+    # format it delivers); --live takes a device path as well as an index.
+    video = tmp_path / "board.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1280, 720), False)
+    for img in chess_scene.images[:9]:
+        writer.write(img)
+        writer.write(img)
+    writer.release()
+    live = ("calibrate", "intrinsics", "--camera", "front", "--board", CHESS, "--live", str(video),
+            "--rig", str(lab), "--dry-run")
+    code, out, _ = _run(capsys, *live, "--camera-format", "MJPG", "--max-frames", "18")
+    assert code == 0, out
+    assert "dry run: K and dist of cameras.front not written" in out
+    assert f"camera 'front': device '{video}' gives MJPG, not YUYV, at 1280x720" in _one_line_error(
+        capsys, *live, "--camera-format", "YUYV", "--max-frames", "18")
+    assert "--camera-format YUV: expected a pixel format of four characters" in _one_line_error(
+        capsys, *live, "--camera-format", "YUV")
+    assert "--camera-format is asked of a live camera: it goes with --live" in _one_line_error(
+        capsys, "calibrate", "intrinsics", "--camera", "front", "--board", CHESS, "--video", str(video),
+        "--camera-format", "MJPG", "--rig", str(lab), "--dry-run")
+
+
 def test_the_shipped_rig_is_not_rewritten(capsys, intrinsic_files: Path) -> None:
     before = default_rig_path().read_text()
     msg = _one_line_error(capsys, "calibrate", "intrinsics", "--camera", "front", "--board", CHESS,
