@@ -198,6 +198,26 @@ def test_fit_rejects_outliers():
     assert np.linalg.norm(fit.centre_mm - centre) < 5e-3 and fit.rms_px < 0.01
 
 
+def test_a_few_stray_points_far_off_are_out_of_the_misfit():
+    # Too few to fit again without them (the Huber loss already weighs them down),
+    # but tens of pixels off: a body's silhouette read on clutter. They must not count
+    # in the misfit (which gates the marker) nor in the covariance.
+    cams = [camera_at("front", 90), camera_at("side", 180)]
+    centre, axis = np.array([0.0, 0.0, 75.0]), unit([0.1, 0.1, 1.0])
+    rng = np.random.default_rng(3)
+    edges = [synthetic_edges(c, i, centre, axis, 15.0, 3.0, 0.1, rng) for i, c in enumerate(cams)]
+    n = sum(len(e.points_px) for e in edges)
+    bad = edges[0].points_px.copy()
+    k = max(1, min(3, int(0.02 * n)))  # "a handful": no new round of the fit for them
+    bad[30:30 + k, 1] += 30.0
+    edges[0] = ViewEdges(0, bad, edges[0].kinds)
+    fit = refine_bands(cams, [model()], [edges], centre[None] + 0.5, axis[None])[0]
+    assert fit.n_rejected >= k
+    assert fit.rms_px < 0.15  # the noise (0.1 px), not the strays' 30 px
+    assert np.linalg.norm(fit.centre_mm - centre) < 0.03
+    assert np.all(np.isfinite(fit.position_cov_mm2)) and np.sqrt(np.diag(fit.position_cov_mm2)).max() < 0.1
+
+
 def test_a_disc_hiding_the_edge_is_modelled():
     """Seen from the tip side, a disc right below the band hides its lower edge;
     points on the disc's rim fit the model with the disc, not without."""

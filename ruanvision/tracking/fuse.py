@@ -125,6 +125,10 @@ _BEND_SCALE = 0.02
 # A fit has converged when a step moves the band by less: what is left to the
 # minimum is then a few um and hundredths of a degree, which no image can tell.
 _STEP_MM, _STEP_RAD = 0.01, 2e-4
+# An edge point this far off the fitted outline (px) is a stray, not an edge
+# point placed a little off: three times the outliers' threshold at a typical
+# edge's scatter (3.5 robust sigmas of 0.2 px, about 1 px).
+_STRAY_PX = 3.0
 # What the fit's own covariance misses, as a scale on its sigmas, with the
 # runs' shifts, tilts and bows below: measured on the benchmark's scenes with
 # a real rig's deviations, the simulator's (python benchmarks/tracker_accuracy.py
@@ -1159,10 +1163,18 @@ def _levenberg_marquardt(prob: _Problem, x0: F64, max_iterations: int, reject_si
                 break
             rejections += 1
             keep = _outliers(prob, x, reject_sigma)
-            # A handful of points changing sides moves the fit by microns.
-            if np.count_nonzero(keep != prob.active) <= max(2, 0.02 * len(keep)) \
-                    or keep.sum() < 2 * _N_PAR:
+            if keep.sum() < 2 * _N_PAR:
                 break
+            # A handful of points changing sides near the threshold moves the fit by
+            # microns: no new round for them. But a few stray points far off (a body's
+            # silhouette read on clutter, tens of pixels out), which the Huber loss
+            # only weighed down, are dropped and the fit done again, or they fail a
+            # good fit's misfit and swell its covariance.
+            if np.count_nonzero(keep != prob.active) <= max(2, 0.02 * len(keep)):
+                far = prob.active & ~keep & (np.abs(prob.raw_residuals(x)) > _STRAY_PX)
+                if not far.any():
+                    break
+                keep = prob.active & ~far
             prob.set_active(keep)
             cost = costs(r, x)
             done[:] = False
