@@ -399,10 +399,38 @@ def test_a_cameras_encoding_is_decided_on_its_first_frames_and_scales_the_sigmas
     # from brightness: within a tenth of a millimetre or so), with the JPEG scales'
     # wider sigmas (about 1 / k as wide; the edges differ a little).
     again = Tracker(sim_rig)
-    again._blocks = {cam: [float("inf")] * 3 for cam in scene.images}
+    again.assume_jpeg({cam: True for cam in scene.images})
     widened = again.track(scene.images)
     assert bands_jpeg(widened)
     for a, b in zip(fresh.markers, widened.markers, strict=True):
         assert np.linalg.norm(a.position_mm - b.position_mm) < 0.2
         ratio = float(np.mean(np.asarray(b.position_sigma_mm) / np.asarray(a.position_sigma_mm)))
         assert 0.8 / k < ratio < 1.25 / k, ratio
+
+
+def test_a_tracker_says_how_it_took_each_cameras_frames_and_can_be_told(sim_rig):
+    """A campaign journals how the tracker took each camera's frames (JPEG or lossless);
+    a re-processing of its kept frames (JPEG, whatever the camera gave) tells it so."""
+    from ruanvision.campaign.runner import _jpeg, decode_jpeg
+    from ruanvision.sim.scenes import ideal_render
+
+    scene = make_scene(sim_rig, pcc_shape(sim_rig, [10.0, 18.0], [30.0, -60.0], [78.0, 75.5]),
+                       ideal_render(sim_rig.sim.render), seed=3)
+    kept = {k: decode_jpeg(_jpeg(v, 92)) for k, v in scene.images.items()}  # as a campaign keeps them
+    live = Tracker(sim_rig)
+    assert live.jpeg_frames == {}
+    live.track(scene.images)
+    assert live.jpeg_frames == {"front": False, "side": False}
+    guessed = Tracker(sim_rig)
+    guessed.track(kept)
+    assert guessed.jpeg_frames == {"front": True, "side": True}  # what the blocks say of a q92 frame
+    told = Tracker(sim_rig)
+    told.assume_jpeg(live.jpeg_frames)
+    result = told.track(kept)
+    assert told.jpeg_frames == {"front": False, "side": False}
+    assert not any(d.jpeg for ds in result.detections.values() for d in ds)
+    assert all(m.found for m in result.markers)
+    with pytest.raises(TrackingError, match="no camera named 'top'"):
+        told.assume_jpeg({"top": True})
+    with pytest.raises(TrackingError, match="camera front: expected true or false"):
+        told.assume_jpeg({"front": 1})

@@ -162,7 +162,8 @@ class Runner:
         off its diameter) and the tracker holds them for the run, so that every
         pose is fitted with the same bands; ``held_radii_mm`` (an earlier run's,
         from the journal) are held instead of measured. Returns the check as a
-        journal-ready dict, the radii under ``ring_radii_mm``.
+        journal-ready dict, the radii under ``ring_radii_mm``, and under
+        ``jpeg_frames`` whether each camera's frames were JPEG (where the tracker says).
         """
         from ..calibrate.check import check_rest_pose
         from .records import clean
@@ -197,6 +198,11 @@ class Runner:
             if sigmas:
                 check["ring_radius_sigma_mm"] = sigmas
             check["ring_radii_from"] = "an earlier run's rest pose" if held_radii_mm else "the rest pose"
+        # Whether each camera's frames were JPEG, as the tracker told (a re-processing
+        # of the kept frames, re-encoded as JPEG, measures them as these were measured).
+        flags = getattr(self.tracker, "jpeg_frames", None)
+        if isinstance(flags, Mapping) and flags:
+            check["jpeg_frames"] = {str(k): bool(v) for k, v in flags.items()}
         return check
 
     # -- one step -----------------------------------------------------------

@@ -178,6 +178,8 @@ class Tracker:
         # camera -> how its first frames' 8x8 blocks stood out (jpeg_blocks): whether
         # it delivers JPEG, decided once _JPEG_FRAMES frames have said so.
         self._blocks: dict[str, list[float]] = {}
+        # camera -> told whether its frames are JPEG (assume_jpeg), not measured
+        self._told_jpeg: dict[str, bool] = {}
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole. Held
@@ -216,6 +218,26 @@ class Tracker:
     def held_radii_mm(self) -> dict[str, tuple[float, float, float]]:
         """The radii held (band, body) and their 1-sigma, mm, per marker."""
         return dict(self._held)
+
+    @property
+    def jpeg_frames(self) -> dict[str, bool]:
+        """Per camera that has delivered a frame (or been told, :meth:`assume_jpeg`):
+        whether its frames are taken for JPEG (a webcam's MJPEG: the JPEG's way of
+        placing edges and its wider sigmas) or lossless."""
+        out = {name: float(np.median(seen)) > JPEG_BLOCK_RATIO for name, seen in self._blocks.items() if seen}
+        out.update(self._told_jpeg)
+        return out
+
+    def assume_jpeg(self, flags: Mapping[str, bool]) -> None:
+        """Take these cameras' frames for JPEG (True) or lossless (False) rather than
+        telling by their 8x8 blocks: frames kept as JPEG after a lossless camera gave
+        them (a campaign's) are then measured as the camera's own were."""
+        for name, flag in flags.items():
+            if name not in self.rig.camera_names:
+                raise TrackingError(f"assume_jpeg: no camera named {name!r} in rig {self.rig.name}")
+            if not isinstance(flag, bool):
+                raise TrackingError(f"assume_jpeg: camera {name}: expected true or false, got {flag!r}")
+        self._told_jpeg.update(flags)
 
     # -- one frame ------------------------------------------------------------
     def track(self, images: Mapping[str, np.ndarray]) -> FrameResult:
@@ -273,9 +295,12 @@ class Tracker:
     def _jpeg(self, images: Mapping[str, np.ndarray]) -> dict[str, bool]:
         """Per camera, whether its frames are JPEG (a webcam's MJPEG): from the
         median of its first few frames' block measure, then kept (a camera's
-        stream does not change its encoding)."""
+        stream does not change its encoding); or as told (:meth:`assume_jpeg`)."""
         out = {}
         for cam in self.cameras:
+            if cam.name in self._told_jpeg:
+                out[cam.name] = self._told_jpeg[cam.name]
+                continue
             seen = self._blocks.setdefault(cam.name, [])
             if len(seen) < _JPEG_FRAMES:
                 check_image(images[cam.name], cam)  # (a bad image says so, and is not counted)
