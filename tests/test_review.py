@@ -423,6 +423,97 @@ def test_reprocess_with_the_real_tracker(campaign, journal, tmp_path):
             assert np.linalg.norm(np.subtract(s["position_mm"], truth[name])) < 2.0, (rec["config"], name)
 
 
+@pytest.fixture(scope="module")
+def lossless_campaign(tmp_path_factory, sim_rig_text):
+    """A real simulated campaign (the ring tracker) whose cameras give lossless frames, one step."""
+    base = tmp_path_factory.mktemp("lossless")
+    rig = base / "lossless.toml"
+    text = sim_rig_text.replace("jpeg_quality = 85", "jpeg_quality = 0")
+    assert text != sim_rig_text
+    rig.write_text(text)
+    folder = base / "camp"
+    assert cli.main(["campaign", "--rig", str(rig), "--configs", "A/0", "--out", str(folder),
+                     "--no-progress"]) == 0
+    return folder
+
+
+def _frame_radii(path: Path) -> list[float]:
+    return [m["radius_mm"] for rec in read_journal(path).steps for f in rec["frames"]
+            for m in f["markers"] if m.get("found")]
+
+
+def test_reprocess_measures_as_the_run_measured(lossless_campaign, tmp_path, capsys):
+    """The kept frames are JPEG whatever the cameras gave, and the rest pose's frames are
+    not kept: a re-processing holds the radii the run's rest check measured and takes
+    each camera's frames as the run's tracker took them (here lossless), from the
+    rest checks the recording keeps (or the journal beside an older one)."""
+    from rerun.chunk import RrdReader
+
+    from ruanvision.review.rrd import rest_checks
+    from ruanvision.tracking import Tracker
+
+    journal = read_journal(lossless_campaign / "journal.jsonl")
+    checks = session.rest_checks(journal)
+    assert len(checks) == 1 and checks[0]["jpeg_frames"] == {"front": False, "side": False}
+    radii = checks[0]["ring_radii_mm"]
+    assert set(radii) == {"seg1", "seg2"}
+    assert rest_checks(lossless_campaign / "campaign.rrd") == checks
+    live_radii = _frame_radii(lossless_campaign / "journal.jsonl")
+
+    lone = tmp_path / "lone" / "campaign.rrd"  # no journal beside it
+    lone.parent.mkdir()
+    shutil.copy(lossless_campaign / "campaign.rrd", lone)
+    trackers = []
+
+    def factory(rig):
+        trackers.append(Tracker(rig))
+        return trackers[-1]
+
+    with open_recording(lone) as opened:
+        result = rp.reprocess(opened, tmp_path / "held", tracker_factory=factory)
+    told = trackers[-1]
+    assert told.jpeg_frames == {"front": False, "side": False}  # not what the kept frames' blocks say
+    assert {k: list(v[:2]) for k, v in told.held_radii_mm.items()} == radii
+    assert result.as_recorded["jpeg_frames"] == {"front": False, "side": False}
+    assert {k: v[:2] for k, v in result.as_recorded["held_radii_mm"].items()} == radii
+    new = read_journal(tmp_path / "held" / "journal.jsonl")
+    assert session.rest_checks(new) == checks  # copied: the new folder measures as the run did
+    assert new.header["reprocessed_from"]["jpeg_frames"] == {"front": False, "side": False}
+    held = sorted(v[0] for v in radii.values())
+    again = _frame_radii(tmp_path / "held" / "journal.jsonl")
+    assert len(again) == len(live_radii) == 6
+    assert all(min(abs(r - h) for h in held) < 1e-5 for r in again)  # (held by a stiff prior)
+    np.testing.assert_allclose(sorted(again), sorted(live_radii), atol=1e-4)  # the journal's 4 decimals
+
+    # --fit-radii: every frame's own
+    with open_recording(lone) as opened:
+        fitted = rp.reprocess(opened, tmp_path / "fitted", tracker_factory=factory, fit_radii=True)
+    assert trackers[-1].held_radii_mm == {} and "held_radii_mm" not in fitted.as_recorded
+    own = _frame_radii(tmp_path / "fitted" / "journal.jsonl")
+    assert max(min(abs(r - h) for h in held) for r in own) > 1e-3
+
+    # An older recording keeps no rest checks: the journal beside it has them.
+    old = tmp_path / "old" / "campaign.rrd"
+    old.parent.mkdir()
+    RrdReader(lossless_campaign / "campaign.rrd").stream().drop(content="/rest").write_rrd(
+        old, application_id="ruanvision", recording_id=journal.header["recording_id"])
+    assert rest_checks(old) == []
+    with open_recording(old) as opened:
+        assert rp.reprocess(opened, tmp_path / "o1", tracker_factory=factory).as_recorded == {}
+    shutil.copy(lossless_campaign / "journal.jsonl", old.parent / "journal.jsonl")
+    with open_recording(old) as opened:
+        from_journal = rp.reprocess(opened, tmp_path / "o2", tracker_factory=factory)
+    assert from_journal.as_recorded == result.as_recorded
+
+    code, out, _ = run_cli(capsys, "reprocess", lone, "--out", tmp_path / "cli", "--no-progress")
+    assert code == 0
+    assert f"ring radii held at the run's rest pose's (seg1 {radii['seg1'][0]:.3f} mm" in out
+    assert "frames measured as the run's cameras gave them: front lossless, side lossless" in out
+    code, out, _ = run_cli(capsys, "reprocess", lone, "--out", tmp_path / "cli2", "--no-progress",
+                           "--fit-radii")
+    assert code == 0 and "ring radii fitted per frame (--fit-radii)" in out
+
+
 # -- the viewers --------------------------------------------------------------------------
 
 def _lavapipe() -> bool:

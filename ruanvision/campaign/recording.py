@@ -17,6 +17,8 @@ Entity tree = transform tree (world frame of the rig: +z down the robot)::
     steps                          per step: config, repeat, status, reason and the journal's
                                    step record (JSON), so that a lone .rrd can be summarised
                                    and re-processed without its campaign folder
+    rest                           per rest check (a run's start): the journal's check (JSON):
+                                   the ring radii held, whether each camera's frames were JPEG
 
 Timelines: ``step`` (plan index), ``frame`` (every captured frame) and
 ``capture_time``.
@@ -47,6 +49,7 @@ RECORDING_NAME = "campaign.rrd"
 RECORDING_FORMAT = 1
 CAMPAIGN_ENTITY = "campaign"
 STEPS_ENTITY = "steps"
+REST_ENTITY = "rest"
 
 
 def blueprint(rig: Rig) -> rrb.Blueprint:
@@ -124,6 +127,7 @@ class RecordingWriter:
         self.rec.save(str(path), default_blueprint=blueprint(rig))
         self.rec.send_recording_name(name)
         self._frame = 0
+        self._rests = 0
         self._closed = False
         if header is None:
             header = {"name": name, "recording_id": recording_id, "rig_name": rig.name,
@@ -145,6 +149,11 @@ class RecordingWriter:
 
     def log_text(self, text: str, level: str = "INFO") -> None:
         self.rec.log("log", rr.TextLog(text, level=level))
+
+    def log_rest(self, check: Mapping[str, Any]) -> None:
+        """A rest check as the journal has it (numbered: the first is the campaign's)."""
+        self._rests += 1
+        self.rec.log(REST_ENTITY, rr.AnyValues(n=self._rests, check=json.dumps(check, separators=(",", ":"))))
 
     def log_settle(self, t_wall: float, movement_mm: float) -> None:
         if np.isfinite(t_wall):
@@ -259,6 +268,9 @@ class RerunRecording:
             writer.log_step(doc.record, doc.backbone_mm)
         elif isinstance(doc, Event):
             writer.log_text(doc.log_text, level=doc.level)
+            check = doc.fields.get("check")
+            if doc.kind == "rest_check" and isinstance(check, Mapping):
+                writer.log_rest(check)
 
     def flush(self) -> None:
         """Everything logged so far is in the file (before it is swapped in)."""

@@ -17,7 +17,7 @@ import math
 import re
 import uuid
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -427,15 +427,36 @@ def springs_off(driver: SpringDriver, lost: BaseException | None = None) -> dict
     return out
 
 
+def rest_checks(contents: JournalContents) -> list[dict[str, Any]]:
+    """The journal's rest checks, first first."""
+    return [e["check"] for e in contents.events
+            if e.get("kind") == "rest_check" and isinstance(e.get("check"), dict)]
+
+
 def held_radii(contents: JournalContents) -> dict[str, tuple[float, ...]] | None:
     """The ring radii the campaign's first rest check measured (and every later run
     holds, so that a resumed campaign fits every pose with the same bands), with
     their 1-sigma where it recorded one, or None before there is one."""
-    for e in contents.events:
-        check = e.get("check") if e.get("kind") == "rest_check" else None
-        radii = check.get("ring_radii_mm") if isinstance(check, dict) else None
+    return held_radii_in(rest_checks(contents))
+
+
+def jpeg_frames_in(checks: Sequence[Mapping[str, Any]]) -> dict[str, bool] | None:
+    """Per camera, whether its frames were JPEG as the first rest check that says so
+    recorded (the tracker's decision on the camera's own frames), or None."""
+    for check in checks:
+        flags = check.get("jpeg_frames")
+        if isinstance(flags, dict) and flags and all(isinstance(v, bool) for v in flags.values()):
+            return {str(k): v for k, v in flags.items()}
+    return None
+
+
+def held_radii_in(checks: Sequence[Mapping[str, Any]]) -> dict[str, tuple[float, ...]] | None:
+    """The ring radii of the first of these rest checks that measured some (see
+    :func:`held_radii`)."""
+    for check in checks:
+        radii = check.get("ring_radii_mm")
         if isinstance(radii, dict) and radii:
-            sigmas = check.get("ring_radius_sigma_mm") if isinstance(check, dict) else None
+            sigmas = check.get("ring_radius_sigma_mm")
             sigmas = sigmas if isinstance(sigmas, dict) else {}
             try:
                 out: dict[str, tuple[float, ...]] = {}

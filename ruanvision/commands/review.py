@@ -65,13 +65,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "leave the new folder without its campaign.rrd. A step whose frames in the "
                     "recording are not the ones its record committed (their SHA-256 differs), or "
                     "whose record is damaged, is skipped with the step, camera and frame named. The "
-                    "new folder is locked while it is written.")
+                    "new folder is locked while it is written. The frames are measured as the run "
+                    "measured them: the ring radii its rest check measured are held (see "
+                    "--fit-radii), and each camera's frames are taken for JPEG or lossless as the "
+                    "run took the camera's own (the kept frames are JPEG whatever the camera gave).")
     r.add_argument("recording", type=Path, metavar="RECORDING.rrd", help="the recording to re-process")
     r.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="the new campaign folder (must not hold a campaign yet)")
     r.add_argument("--rig", metavar="RIG", type=rig_argument,
                    help="track with this rig file instead of the recording's copy (a recalibration); "
                         "it must name the same cameras and markers")
+    r.add_argument("--fit-radii", action="store_true",
+                   help="fit the ring radii in every frame instead of holding the run's rest-pose "
+                        "values (every pose then has bands of its own)")
     r.add_argument("--json", action="store_true", help="print the result and the changes as JSON")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=run_reprocess, parser=r)
@@ -169,7 +175,7 @@ def run_reprocess(args: argparse.Namespace) -> int:
                 bar.update(1)
 
         try:
-            result = reprocess(opened, args.out, rig=rig, progress=progress)
+            result = reprocess(opened, args.out, rig=rig, progress=progress, fit_radii=args.fit_radii)
         except CampaignExists as exc:
             raise CampaignError(f"{exc}: choose another --out") from None
         finally:
@@ -182,6 +188,17 @@ def run_reprocess(args: argparse.Namespace) -> int:
     now = ", ".join(f"{v} {k}" for k, v in sorted(result.status_after.items())) or "none"
     print(f"re-processed {result.source} with {result.tracker}: {result.steps} step(s) into {result.folder}")
     print(f"  campaign record from {result.campaign_from}")
+    held = result.as_recorded.get("held_radii_mm")
+    if held:
+        radii = ", ".join(f"{k} {v[0]:.3f} mm" for k, v in held.items())
+        print(f"  ring radii held at the run's rest pose's ({radii})")
+    else:
+        why = "--fit-radii" if args.fit_radii else "the run recorded none"
+        print(f"  ring radii fitted per frame ({why})")
+    flags = result.as_recorded.get("jpeg_frames")
+    if flags:
+        print("  frames measured as the run's cameras gave them: " + ", ".join(
+            f"{k} {'JPEG' if v else 'lossless'}" for k, v in flags.items()))
     print(f"  steps before: {counts}; after: {now}")
     for step, why in result.skipped:
         print(f"  skipped step {step}: {why}")

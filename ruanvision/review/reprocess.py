@@ -16,7 +16,13 @@ and markers.
 
 The steps' re-tracked frames are judged as the runner judges them (markers not
 found, reprojection over the campaign's limit), but a failed step cannot be
-measured again: there is no robot here.
+measured again: there is no robot here. They are measured as the run measured
+them: the ring radii its rest check measured are held (the rest pose's frames
+are not kept, so they cannot be measured again), and each camera's frames are
+taken for JPEG or lossless as the run's tracker took the camera's own (the kept
+frames are JPEG whatever the camera gave). Both come from the run's rest checks,
+kept in the recording (or the journal beside an older one), and are copied into
+the new journal.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from ..campaign.plan import Plan
 from ..campaign.recording import RECORDING_NAME
 from ..campaign.records import Attempt, FrameRecord, StepRecord
 from ..campaign.runner import FrameTracker, with_digests
-from ..errors import InputError, RecordingError, TrackingError
+from ..errors import InputError, RecordingError, RuanvisionError, TrackingError
 from ..hardware.cameras import Frames
 from ..inputs import decode_image
 from ..rig import Rig
@@ -50,6 +56,7 @@ from .rrd import (
     camera_names,
     campaign_record,
     iter_step_frames,
+    rest_checks,
     step_records,
     store_info,
 )
@@ -76,6 +83,7 @@ class CampaignSource:
     header: dict[str, Any]
     records: dict[int, dict[str, Any]]  # step index -> journal step record
     where: str  # "the recording" or the journal's path
+    rests: list[dict[str, Any]] = field(default_factory=list)  # the run's rest checks, first first
 
 
 def campaign_source(opened: OpenedRecording) -> CampaignSource:
@@ -87,18 +95,59 @@ def campaign_source(opened: OpenedRecording) -> CampaignSource:
         # Recordings keep the header as the journal's first line has it, older ones without
         # its type and format.
         checked = check_header({"type": "campaign", "format": FORMAT_VERSION, **header}, where)
-        return CampaignSource(checked, step_records(path), where)
+        rests = rest_checks(path)
+        if not rests:  # recorded before the recording kept them: the journal beside it may
+            rests = _journal_rests(opened)
+        return CampaignSource(checked, step_records(path), where, rests)
     journal = opened.source.parent / JOURNAL_NAME
     if journal.is_file():
         contents = read_journal(journal)
         rec_id = store_info(path).recording_id
         if contents.header.get("recording_id") == rec_id:
             return CampaignSource(contents.header, {int(s["index"]): s for s in contents.steps},
-                                  str(journal))
+                                  str(journal), session.rest_checks(contents))
         raise RecordingError(f"{opened.source}: keeps no campaign record, and {journal} belongs to "
                              f"another recording ({contents.header.get('recording_id')!r}, not {rec_id!r})")
     raise RecordingError(f"{opened.source}: keeps no campaign record (it was recorded by an older "
                          f"ruanvision) and no {JOURNAL_NAME} lies beside it: cannot re-process it")
+
+
+def _journal_rests(opened: OpenedRecording) -> list[dict[str, Any]]:
+    """The rest checks of the journal beside the recording, if it is the same recording's."""
+    journal = opened.source.parent / JOURNAL_NAME
+    if not journal.is_file():
+        return []
+    try:
+        contents = read_journal(journal)
+    except (RuanvisionError, OSError):  # damaged: the recording's own records serve without it
+        return []
+    if contents.header.get("recording_id") != store_info(opened.path).recording_id:
+        return []
+    return session.rest_checks(contents)
+
+
+def measure_as_recorded(tracker: FrameTracker, rests: Sequence[Mapping[str, Any]],
+                        rig: Rig, fit_radii: bool = False) -> dict[str, Any]:
+    """Hold the ring radii the run's first rest check measured (unless ``fit_radii``),
+    and take each camera's frames for JPEG or lossless as the run's tracker did, where
+    the tracker can be told (:class:`ruanvision.tracking.Tracker` can). Returns what was
+    applied, journal-ready: ``held_radii_mm`` (band, body[, sigma]) and ``jpeg_frames``."""
+    applied: dict[str, Any] = {}
+    radii = None if fit_radii else session.held_radii_in(rests)
+    hold = getattr(tracker, "hold_radii", None)
+    if radii and hold is not None:
+        radii = {k: v for k, v in radii.items() if k in rig.marker_names}
+        if radii:
+            hold(radii)
+            applied["held_radii_mm"] = {k: [float(x) for x in v] for k, v in radii.items()}
+    flags = session.jpeg_frames_in(rests)
+    assume = getattr(tracker, "assume_jpeg", None)
+    if flags and assume is not None:
+        flags = {k: v for k, v in flags.items() if k in rig.camera_names}
+        if flags:
+            assume(flags)
+            applied["jpeg_frames"] = flags
+    return applied
 
 
 # -- comparison -------------------------------------------------------------------
@@ -205,10 +254,12 @@ class ReprocessResult:
     files: tuple[Path, ...]
     status_before: Mapping[str, int] = field(default_factory=dict)
     status_after: Mapping[str, int] = field(default_factory=dict)
+    # as the run measured: held_radii_mm, jpeg_frames (what the tracker was told)
+    as_recorded: Mapping[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {"recording": self.source, "campaign_from": self.campaign_from, "folder": str(self.folder),
-                "tracker": self.tracker, "steps": self.steps,
+                "tracker": self.tracker, "steps": self.steps, "as_recorded": dict(self.as_recorded),
                 "skipped": [{"step": s, "reason": r} for s, r in self.skipped],
                 "status_before": dict(self.status_before), "status_after": dict(self.status_after),
                 "files": [str(f) for f in self.files], "changes": [c.to_dict() for c in self.changes]}
@@ -231,8 +282,10 @@ def _count(records: Sequence[Mapping[str, Any]]) -> dict[str, int]:
 
 
 def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFactory | None = None,
-              rig: Rig | None = None, progress: Progress | None = None) -> ReprocessResult:
-    """Track every kept frame again and write the campaign folder ``out`` (which must not hold one)."""
+              rig: Rig | None = None, progress: Progress | None = None,
+              fit_radii: bool = False) -> ReprocessResult:
+    """Track every kept frame again and write the campaign folder ``out`` (which must not hold one).
+    ``fit_radii``: fit the ring radii per frame rather than hold the run's (see the module)."""
     source = campaign_source(opened)
     recorded_rig, plan = session.from_header(source.header, source.where)
     if rig is not None:
@@ -250,19 +303,20 @@ def reprocess(opened: OpenedRecording, out: Path, *, tracker_factory: TrackerFac
     except OSError as exc:
         raise folder.not_writable(out, exc, "reprocess") from exc
     with folder.lock(out, "reprocess"):
-        return _reprocess(opened, out, source, rig, plan, cams, tracker_factory, progress)
+        return _reprocess(opened, out, source, rig, plan, cams, tracker_factory, progress, fit_radii)
 
 
 def _reprocess(opened: OpenedRecording, out: Path, source: CampaignSource, rig: Rig, plan: Plan,
                cams: list[str], tracker_factory: TrackerFactory | None,
-               progress: Progress | None) -> ReprocessResult:
+               progress: Progress | None, fit_radii: bool) -> ReprocessResult:
     session.check_new_folder(out)  # again, under the lock
     tracker = (tracker_factory or default_tracker)(rig)
     tracker_name = f"{type(tracker).__module__}.{type(tracker).__qualname__}"
     limit = plan.settings.max_reprojection_px
+    applied = measure_as_recorded(tracker, source.rests, rig, fit_radii=fit_radii)
     origin = {"recording": str(opened.source), "recording_id": store_info(opened.path).recording_id,
               "name": source.header.get("name"), "campaign_from": source.where,
-              "repaired": opened.repaired, "tracker": tracker_name, "time": now_iso()}
+              "repaired": opened.repaired, "tracker": tracker_name, "time": now_iso(), **applied}
     campaign = session.create(out, rig, plan, {"replay": "recording", "recording": str(opened.source),
                                                 "tracker": tracker_name},
                               extra={"reprocessed_from": origin})
@@ -277,6 +331,9 @@ def _reprocess(opened: OpenedRecording, out: Path, source: CampaignSource, rig: 
         bus(Event("start", f"re-processing {opened.source} with {tracker_name}",
                   {"hardware": {"replay": "recording"}},
                   text=f"re-processing {opened.source} with {tracker_name}"))
+        for check in source.rests:  # the run's, as it measured them (held here, see above)
+            bus(Event("rest_check", f"{check.get('status', '?')} (the recorded run's)", {"check": check},
+                      level="WARN" if check.get("status") != "ok" else "INFO"))
         total = len(source.records)
         for index, jpegs in iter_step_frames(opened.path, cams):
             seen.add(index)
@@ -324,7 +381,7 @@ def _reprocess(opened: OpenedRecording, out: Path, source: CampaignSource, rig: 
         files += dataset.write(dataset.build(contents, str(out / JOURNAL_NAME)), out)
     return ReprocessResult(str(opened.source), source.where, out, tracker_name, len(after),
                            tuple(sorted(skipped)), tuple(compare(before, after, rig.marker_names)),
-                           tuple(files), _count(before), _count(after))
+                           tuple(files), _count(before), _count(after), applied)
 
 
 def _frame_problem(original: Mapping[str, Any], jpegs: Sequence[Mapping[str, bytes]]) -> str | None:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..campaign.recording import CAMPAIGN_ENTITY, STEPS_ENTITY
+from ..campaign.recording import CAMPAIGN_ENTITY, REST_ENTITY, STEPS_ENTITY
 from ..errors import RecordingError
 from .rerun_tool import run_rerun
 
@@ -236,6 +236,22 @@ def step_records(path: Path) -> dict[int, dict[str, Any]]:
             record = parse_step_record(row["record"][0], path, row.get("step"))
             out[record["index"]] = record
     return out
+
+
+def rest_checks(path: Path) -> list[dict[str, Any]]:
+    """The rest checks kept in the recording (the journal's, first first; empty in older
+    recordings). A damaged one is left out: what it held is then fitted again."""
+    found: list[tuple[int, dict[str, Any]]] = []
+    for _, row in iter_rows(path, f"/{REST_ENTITY}"):
+        if "check" in row:
+            try:
+                check = json.loads(row["check"][0])
+                n = int(row["n"][0]) if "n" in row else len(found)
+            except (json.JSONDecodeError, TypeError, ValueError, IndexError):
+                continue
+            if isinstance(check, dict):
+                found.append((n, check))
+    return [c for _, c in sorted(found, key=lambda nc: nc[0])]
 
 
 _STEP_FIELDS: tuple[tuple[str, type | tuple[type, ...]], ...] = (
