@@ -88,7 +88,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="a live camera (a cv2.VideoCapture index, or a device path such as "
                           "/dev/video2): views are captured with guidance until the targets are met; "
                           "Ctrl-C stops early and calibrates from the views so far")
-    src.add_argument("--camera-format", metavar="FOURCC", default="",
+    src.add_argument("--camera-format", metavar="FOURCC",
                      help="with --live: ask the camera for this pixel format (e.g. YUYV, MJPG) and "
                           "refuse it if it gives another; calibrate in the format the campaign "
                           "takes (its --camera-format), as a webcam may crop or scale its formats "
@@ -334,7 +334,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         if args.video is not None:
             source = VideoFileSource(args.video, args.every)
         else:
-            camera = LiveCameraSource(args.live, spec.size_px, fourcc=args.camera_format)
+            camera = LiveCameraSource(args.live, spec.size_px, fourcc=args.camera_format or "")
             if args.camera_format and camera.fourcc != args.camera_format:
                 camera.close()
                 raise format_refused(args.camera, args.live, camera.fourcc, args.camera_format,
