@@ -514,6 +514,24 @@ def test_reprocess_measures_as_the_run_measured(lossless_campaign, tmp_path, cap
     assert code == 0 and "ring radii fitted per frame (--fit-radii)" in out
 
 
+def test_rest_checks_come_back_in_order_and_a_damaged_one_is_left_out(tmp_path):
+    import rerun as rr
+
+    from ruanvision.campaign.recording import APP_ID, REST_ENTITY
+    from ruanvision.review.rrd import rest_checks
+
+    path = tmp_path / "rests.rrd"
+    rec = rr.RecordingStream(APP_ID, recording_id="rests")
+    rec.save(str(path))
+    rec.log(REST_ENTITY, rr.AnyValues(n=2, check=json.dumps({"status": "ok", "run": 2})))
+    rec.log(REST_ENTITY, rr.AnyValues(n=3, check="{not json"))
+    rec.log(REST_ENTITY, rr.AnyValues(n=1, check=json.dumps({"status": "ok", "run": 1})))
+    rec.log(REST_ENTITY, rr.AnyValues(n=4, check=json.dumps([1, 2])))
+    rec.flush()
+    rec.disconnect()
+    assert rest_checks(path) == [{"status": "ok", "run": 1}, {"status": "ok", "run": 2}]
+
+
 # -- the viewers --------------------------------------------------------------------------
 
 def _lavapipe() -> bool:
