@@ -500,6 +500,9 @@ def test_reprocess_measures_as_the_run_measured(lossless_campaign, tmp_path, cap
     assert rest_checks(old) == []
     with open_recording(old) as opened:
         assert rp.reprocess(opened, tmp_path / "o1", tracker_factory=factory).as_recorded == {}
+    code, out, _ = run_cli(capsys, "reprocess", old, "--out", tmp_path / "o1cli", "--no-progress")
+    assert code == 0 and "ring radii fitted per frame (the run recorded none)" in out
+    assert "frames taken for JPEG or lossless by their 8x8 blocks (the run recorded no rest check" in out
     shutil.copy(lossless_campaign / "journal.jsonl", old.parent / "journal.jsonl")
     with open_recording(old) as opened:
         from_journal = rp.reprocess(opened, tmp_path / "o2", tracker_factory=factory)

@@ -199,6 +199,10 @@ def run_reprocess(args: argparse.Namespace) -> int:
     if flags:
         print("  frames measured as the run's cameras gave them: " + ", ".join(
             f"{k} {'JPEG' if v else 'lossless'}" for k, v in flags.items()))
+    else:
+        print("  frames taken for JPEG or lossless by their 8x8 blocks (the run recorded no rest "
+              "check that says how its cameras' were): kept frames are JPEG, so a lossless "
+              "camera's are measured as a webcam's")
     print(f"  steps before: {counts}; after: {now}")
     for step, why in result.skipped:
         print(f"  skipped step {step}: {why}")
