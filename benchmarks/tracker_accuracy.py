@@ -32,7 +32,8 @@ Prints per source (and per image size and tilt range): how many of the rings
 that two cameras see were found, how many found ones are more than 1 mm off
 (reported found and wrong: the worst defect a measurement tool can have),
 position and axis error RMS and max, the share of errors within 1 and 2 of the
-reported sigmas (per axis of the position, per component of the axis), the
+reported sigmas (per axis of the position, per component of the axis; both
+together, and each apart), the
 radius error, and, for the simulator, the paper's plain method for comparison.
 
 Targets (each source): every ring two cameras see is found, none found is more
@@ -301,10 +302,14 @@ def report(label: str, sel: list[dict], plain: bool) -> dict:
     rad = [r["radius"] for r in found]
     cov1 = float(np.mean(np.concatenate([zp, za]) <= 1.0)) if len(zp) else math.nan
     cov2 = float(np.mean(np.concatenate([zp, za]) <= 2.0)) if len(zp) else math.nan
+
+    def share(z: np.ndarray, k: float) -> float:
+        return 100 * float(np.mean(z <= k)) if len(z) else math.nan
     text = (f"{label:>16}  rings {len(vis):3d} seen by two, {len(found):3d} found, {len(wrong)} wrong"
             f" | position RMS {rms(pos):.3f} max {max(pos, default=math.nan):.3f} mm"
             f" | axis RMS {rms(ax):.3f} max {max(ax, default=math.nan):.2f} deg"
-            f" | within 1/2 sigma {100 * cov1:.0f}/{100 * cov2:.0f} %"
+            f" | within 1/2 sigma {100 * cov1:.0f}/{100 * cov2:.0f} % (position {share(zp, 1):.0f}/"
+            f"{share(zp, 2):.0f}, axis {share(za, 1):.0f}/{share(za, 2):.0f})"
             f" | radius error RMS {rms(rad):.3f} mm")
     if plain:
         pp = [r["plain_pos"] for r in vis if not math.isnan(r.get("plain_pos", math.nan))]

@@ -142,7 +142,9 @@ _STRAY_PX = 3.0
 # within 1 sigma and the third Mitsuba set's over 93 % within 2 (the
 # simulator's axes are the better for their sigmas: 84 % within 1), and the
 # independent renderer's sets stand for a real rig. Tested on a fourth Mitsuba
-# set, held out (--seed 4, the same sizes): 75.1 / 95.1 %. (Measured on the
+# set, held out (--seed 4, the same sizes): 75.1 / 95.1 %; since a fit drops its
+# stray edge points (_STRAY_PX), 74 / 95 % over that set's 24 scenes and 12 more
+# at 1920x1080. (Measured on the
 # simulator's alone, the scales put only 92.8 and 91.1 % of the second and
 # third Mitsuba sets' errors within 2 sigma: their axes' sigmas were too small.)
 _SIGMA_SCALE_POSITION = 0.77
