@@ -240,6 +240,21 @@ def test_the_rings_radii_are_measured_at_rest_and_held_across_a_resume(tmp_path,
     assert first["ring_radii_from"] == "the rest pose"
     assert tracker.holds == [{"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}]
     assert session.held_radii(contents) == {"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}
+    # Resumed without a rest check (--no-rest-check), it holds them all the same, and
+    # its resume event says so.
+    hw_n, _, _, source_n = make_hardware(sim_rig)
+    tracker_n = RadiusTracker(source_n, sim_rig)
+    tracker_n.raise_at, tracker_n.exc = 4, KeyboardInterrupt()
+    hw_n = session.Hardware(driver=hw_n.driver, cameras=source_n, tracker=tracker_n, clock=hw_n.clock,
+                            description=hw_n.description, close=hw_n.close)
+    camp_n, resumed_n = session.load(folder)
+    with pytest.raises(KeyboardInterrupt):
+        session.run(camp_n, hw_n, resumed=resumed_n, check_rest=False)
+    assert tracker_n.holds == [{"seg1": (15.3, 15.1, 0.06), "seg2": (15.3, 15.1, 0.06)}]
+    events = read_journal(folder / "journal.jsonl").events
+    assert not [e for e in events if e["kind"] == "rest_check"][1:]  # no second check
+    resume = [e for e in events if e["kind"] == "resume"][-1]
+    assert resume["held_radii_mm"] == {"seg1": [15.3, 15.1, 0.06], "seg2": [15.3, 15.1, 0.06]}
     # The resumed run holds what the first one measured, before it tracks anything.
     tracker.raise_at, tracker.held = None, None
     tracker.holds.clear()

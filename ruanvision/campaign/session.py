@@ -376,7 +376,15 @@ def _run(campaign: Campaign, hardware: Hardware, emit: Dispatcher, contents: Jou
          warn: Callable[[str], None] | None) -> RunResult:
     n_done, n_plan = len(contents.done), len(campaign.plan)
     kind = "resume" if resumed is not None and (contents.steps or contents.events) else "start"
-    emit(Event(kind, f"{n_done} of {n_plan} steps done", {"hardware": hardware.description}))
+    fields: dict[str, Any] = {"hardware": hardware.description}
+    earlier = held_radii(contents)
+    hold = getattr(hardware.tracker, "hold_radii", None)
+    if not check_rest and earlier and hold is not None:
+        # No rest check in this run: the radii the campaign's first one measured are
+        # held all the same, so that every pose is fitted with the same bands.
+        hold(earlier)
+        fields["held_radii_mm"] = {k: [round(float(x), 4) for x in v] for k, v in earlier.items()}
+    emit(Event(kind, f"{n_done} of {n_plan} steps done", fields))
     runner = Runner(campaign.plan, campaign.rig, driver=hardware.driver, cameras=hardware.cameras,
                     tracker=hardware.tracker, clock=hardware.clock, emit=emit)
     try:

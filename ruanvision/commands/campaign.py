@@ -131,9 +131,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no progress bar: a line per step instead, as when stderr is not a terminal "
                         "(nohup, a pipe, CI)")
     r.add_argument("--no-rest-check", action="store_true",
-                   help="skip the check of the rest pose against the rig's geometry at the start (no "
-                        "ring radii are then held for the run, and a re-processing of it can only tell "
-                        "each camera's JPEG frames from lossless ones by the kept frames)")
+                   help="skip the check of the rest pose against the rig's geometry at the start (the "
+                        "ring radii an earlier run's check measured are still held; a first run fits "
+                        "them in every frame, and a re-processing of it can only tell each camera's "
+                        "JPEG frames from lossless ones by the kept frames)")
     r.add_argument("--json", action="store_true",
                    help="print the final summary (or the dry run) as JSON; the lines per step go to stderr")
     p.set_defaults(func=run_campaign, parser=p)
