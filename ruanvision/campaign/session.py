@@ -379,7 +379,7 @@ def _run(campaign: Campaign, hardware: Hardware, emit: Dispatcher, contents: Jou
     fields: dict[str, Any] = {"hardware": hardware.description}
     earlier = held_radii(contents)
     hold = getattr(hardware.tracker, "hold_radii", None)
-    if not check_rest and earlier and hold is not None:
+    if not check_rest and n_done < n_plan and earlier and hold is not None:
         # No rest check in this run: the radii the campaign's first one measured are
         # held all the same, so that every pose is fitted with the same bands.
         hold(earlier)
