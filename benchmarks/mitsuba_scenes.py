@@ -25,16 +25,17 @@ Deviations of a real rig (``Settings``, each a range drawn per scene; ``--set`` 
 one, e.g. ``--preset ideal --set proud_mm=0.2``). The realistic preset: bands 0.1-0.3 mm
 proud of the body (their edges small steps), the body's diameter up to +-0.6 mm off
 nominal, band widths up to +-0.3 mm off, curvature varying along each segment, webcam JPEG
-(4:2:0 chroma, quality 70-90), motion blur up to 3 px (the robot really moves during the
-exposure; the truth is the mid-exposure pose), mild depth of field, sensor noise, glossy
-silicone, tape and PLA, 1-3 area lights from random places (soft shadows), a backdrop of
-random shade and 5-12 objects per camera behind the robot (tape rolls, cables, tori, boxes,
-labels and cloth on the backdrop; half in the rings' own colours). The ideal preset turns
-every deviation off (PNG, pinhole, diffuse, a fixed light beside each camera, plain
-backdrop). Both presets move every camera by up to 3 degrees and 30 mm and draw random
-poses with marker tilts up to 50 degrees and segments shortened by up to 12 % (the silicone
-between the rigid discs shortens, and the bands on it with it); each part of
-a scene draws from its own random stream, so the presets share poses and cameras.
+(4:2:0 chroma, quality 70-90; ``--set jpeg_chroma=4:2:2`` as some UVC webcams send),
+motion blur up to 3 px (the robot really moves during the exposure; the truth is the
+mid-exposure pose), mild depth of field, sensor noise, glossy silicone, tape and PLA, 1-3
+area lights from random places (soft shadows), a backdrop of random shade and 5-12 objects
+per camera behind the robot (tape rolls, cables, tori, boxes, labels and cloth on the
+backdrop; half in the rings' own colours). The ideal preset turns every deviation off
+(PNG, pinhole, diffuse, a fixed light beside each camera, plain backdrop). Both presets
+move every camera by up to 3 degrees and 30 mm and draw random poses with marker tilts up
+to 50 degrees and segments shortened by up to 12 % (the silicone between the rigid discs
+shortens, and the bands on it with it); each part of a scene draws from its own random
+stream, so the presets share poses and cameras.
 
 truth.json: ``{"source": "mitsuba", "preset", "settings", "seed", "index", "size_px", "pose":
 {"segments": [{"bend_deg", "phi_deg", "length_mm", "curvature_slope"}]}, "deviations":
@@ -679,7 +680,8 @@ class Settings:
     motion_blur_px: Range = (0.0, 3.0)      # travel of the fastest ring during the exposure
     focus_blur_px: Range = (0.3, 1.2)       # circle of confusion at the robot's extremes (0: pinhole)
     noise_std: Range = (0.5, 2.0)           # sensor noise added, 8-bit levels at mid-grey
-    jpeg_quality: Range = (70.0, 90.0)      # webcam JPEG, 4:2:0 chroma (0: lossless PNG)
+    jpeg_quality: Range = (70.0, 90.0)      # webcam JPEG (0: lossless PNG)
+    jpeg_chroma: str = "4:2:0"              # its chroma sampling: 4:2:0, or 4:2:2 (some UVC webcams'), 4:4:4
     clutter: Range = (5.0, 12.0)            # objects behind the robot, per camera
     glossy: bool = True                     # rough-plastic silicone, tape, PLA (false: diffuse)
     lighting: str = "random"                # 1-3 area lights from anywhere above, or "fixed"
@@ -706,7 +708,7 @@ class Settings:
                         raise ValueError
                     changes[key] = value.lower() == "true"
                 elif isinstance(current, str):
-                    if value not in ("random", "fixed" if key == "lighting" else "plain"):
+                    if value not in _WORDS.get(key, ("random", "fixed" if key == "lighting" else "plain")):
                         raise ValueError
                     changes[key] = value
                 elif isinstance(current, tuple):
@@ -735,6 +737,12 @@ class Settings:
         if not 0 < self.max_tilt_deg < 90 or not 0 <= self.max_shortening < 0.5:
             raise SceneError("--set: max_tilt_deg must be in (0, 90), max_shortening in [0, 0.5)")
 
+
+# A setting given as a word: the words it takes, where not "random" and "fixed" (or "plain").
+_WORDS = {"jpeg_chroma": ("4:2:0", "4:2:2", "4:4:4")}
+# OpenCV's sampling factor for each chroma sampling.
+_SAMPLING = {"4:2:0": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, "4:2:2": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+             "4:4:4": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444}
 
 PRESETS = {
     "realistic": Settings(),
@@ -1168,7 +1176,8 @@ def make_scene(rig: Rig, seed: int, index: int, size_px: tuple[int, int],
     glossy = {"silicone_alpha": 0.15 + 0.25 * alphas[0], "tape_alpha": 0.08 + 0.17 * alphas[1],
               "pla_alpha": 0.2 + 0.3 * alphas[2]} if st.glossy else None
     quality = round(float(draw(r_look, st.jpeg_quality)))
-    fmt = {"format": "jpeg", "quality": quality, "chroma": "4:2:0"} if quality > 0 else {"format": "png"}
+    fmt = ({"format": "jpeg", "quality": quality, "chroma": st.jpeg_chroma} if quality > 0
+           else {"format": "png"})
     # On top of the path tracer's own noise (2-5 levels on the lit body at 12 spp).
     noise_std = float(draw(r_look, st.noise_std))
     white = draw(r_look, (0.82, 1.0), len(cams))
@@ -1545,10 +1554,11 @@ def develop(linear: np.ndarray, white: float, noise_std: float, rng: np.random.G
 
 def encode(bgr: np.ndarray, fmt: dict[str, Any]) -> tuple[str, bytes]:
     if fmt["format"] == "jpeg":
-        # 4:2:0 said explicitly: what a USB webcam's MJPEG delivers, whatever OpenCV's default.
+        # The sampling said explicitly (4:2:0 unless told: what a USB webcam's MJPEG
+        # delivers), whatever OpenCV's default.
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(fmt["quality"]),
                                              cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
-                                             cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420])
+                                             _SAMPLING[fmt.get("chroma", "4:2:0")]])
         ext = "jpg"
     else:
         ok, buf = cv2.imencode(".png", bgr)

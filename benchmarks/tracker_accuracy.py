@@ -7,7 +7,7 @@
     python benchmarks/tracker_accuracy.py --blur-sweep=1.5,3 [--source mitsuba] [...]
     python benchmarks/tracker_accuracy.py --held-radius 0.05 [...]
     python benchmarks/tracker_accuracy.py --lossless [...]
-    python benchmarks/tracker_accuracy.py --source sim --jpeg-chroma 4:2:2 [...]
+    python benchmarks/tracker_accuracy.py --jpeg-chroma 4:2:2 [...]
 
 An accuracy figure measured only on the project's own renderer confirms that
 renderer. So the tracker is measured on two sources:
@@ -69,8 +69,8 @@ each frame's uncertainty then counts. The same figures and targets as above.
 ``--lossless`` measures what the webcam's JPEG costs: the same realistic scenes (the same
 poses, cameras, light and deviations) with their frames kept lossless, on either source
 (Mitsuba's are rendered once more, as PNG). The same figures and targets as above.
-``--jpeg-chroma 4:2:2`` (or 4:4:4), the simulator's only: its webcam JPEG with that chroma
-sampling, as some UVC webcams send their MJPEG.
+``--jpeg-chroma 4:2:2`` (or 4:4:4): the webcam JPEG with that chroma sampling, as some UVC
+webcams send their MJPEG, on either source (Mitsuba's scenes are rendered once more).
 """
 
 from __future__ import annotations
@@ -199,11 +199,12 @@ def sim_scenes(base: Rig, sizes: list[tuple[int, int]], n: int, seed: int, max_t
 def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: int, preset: str,
                    cache: Path, spp: int, radius_off_mm: float | None = None,
                    ring_thickness_mm: float = 0.0, blur_px: float | None = None,
-                   lossless: bool = False) -> Iterator[BenchScene]:
+                   lossless: bool = False, jpeg_chroma: str | None = None) -> Iterator[BenchScene]:
     """``radius_off_mm``: as for :func:`sim_scenes` (the rings ``ring_thickness_mm``
     proud, the body's diameter off by twice this); ``blur_px``: the fastest ring's travel
     during the exposure, exactly; ``lossless``: the frames saved as PNG, not as a webcam's
-    JPEG; the realistic preset otherwise. (Each deviation has its own random stream
+    JPEG; ``jpeg_chroma``: the webcam JPEG's chroma sampling (4:2:0 unless told); the
+    realistic preset otherwise. (Each deviation has its own random stream
     there: fixing one leaves the others as they were.)"""
     sys.path.insert(0, str(HERE))
     import mitsuba_scenes as ms
@@ -219,6 +220,9 @@ def mitsuba_scenes(rig_path: Path, sizes: list[tuple[int, int]], n: int, seed: i
         if lossless:
             variant = "nojpeg" if variant == preset else f"{variant}-nojpeg"
             overrides = [*overrides, "jpeg_quality=0"]
+        if jpeg_chroma not in (None, "4:2:0"):
+            variant = f"chroma{jpeg_chroma.replace(':', '')}"
+            overrides = [*overrides, f"jpeg_chroma={jpeg_chroma}"]
         where = cache / f"{rig_path.stem}-{size[0]}x{size[1]}-{variant}-seed{seed}-spp{spp}"
         out = ms.render_benchmark(rig_path, where, n, seed, size, preset=preset, spp=spp, overrides=overrides,
                                   log=lambda line: print(f"  mitsuba {line}", flush=True))
@@ -483,8 +487,8 @@ def main() -> None:
                     help="the same scenes with lossless frames, without the webcam's JPEG: what the "
                          "compression costs")
     ap.add_argument("--jpeg-chroma", choices=("4:2:0", "4:2:2", "4:4:4"), default=None,
-                    help="the simulator's webcam JPEG with this chroma sampling (4:2:2: some UVC "
-                         "webcams' MJPEG; Mitsuba's scenes are 4:2:0) (default: 4:2:0)")
+                    help="the webcam JPEG with this chroma sampling, on either source (4:2:2: some "
+                         "UVC webcams' MJPEG; Mitsuba's scenes are rendered again for it) (default: 4:2:0)")
     ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",
                     help="instead: the same scenes with this much motion blur (e.g. --blur-sweep=1.5,3; "
                          "0 is added): how far it moves the centres")
@@ -507,9 +511,6 @@ def main() -> None:
                      "(not --lossless or --preset ideal)")
         if args.radius_sweep is not None or args.blur_sweep is not None:
             ap.error("--jpeg-chroma: measured by the main run only, not with --radius-sweep or --blur-sweep")
-        if "mitsuba" in sources and args.jpeg_chroma != "4:2:0":
-            ap.error("--jpeg-chroma: the simulator's frames only (Mitsuba's scenes are 4:2:0): "
-                     "add --source sim")
     if args.radius_sweep is not None:
         try:
             offsets = sorted({0.0, *(float(v) for v in args.radius_sweep.split(",") if v.strip())})
@@ -547,7 +548,8 @@ def main() -> None:
                 continue
             rig_path = resolve_rig_path(args.rig)
             scenes = mitsuba_scenes(rig_path, sizes, args.mitsuba_scenes, args.seed, args.preset,
-                                    args.mitsuba_cache, args.spp, lossless=args.lossless)
+                                    args.mitsuba_cache, args.spp, lossless=args.lossless,
+                                    jpeg_chroma=args.jpeg_chroma)
         rows = []
         for scene in scenes:
             rows += measure(scene, plain=source == "sim", held_mm=args.held_radius, rng=held_rng)

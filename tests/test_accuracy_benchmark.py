@@ -3,10 +3,12 @@ they change in the scenes, and what they leave as it was."""
 
 from __future__ import annotations
 
+import json
 import sys
 
 import cv2
 import numpy as np
+import pytest
 
 from tests.tracking_helpers import REPO_ROOT
 
@@ -58,3 +60,18 @@ def test_the_jpegs_chroma_sampling_changes_the_frames_alone():
         ya, yb = (cv2.cvtColor(x.images[cam], cv2.COLOR_BGR2YCrCb).astype(np.float64) for x in (a, b))
         assert np.abs(ya[..., 0] - yb[..., 0]).mean() < 1.0  # the same brightness
         assert np.abs(ya[..., 1:] - yb[..., 1:]).max() > 10  # the colour sampled otherwise
+
+
+def test_mitsubas_scenes_take_the_chroma_sampling_too(tmp_path):
+    pytest.importorskip("mitsuba")
+
+    rig = ta.resolve_rig_path(None)
+    (scene,) = ta.mitsuba_scenes(rig, [(160, 90)], 1, 3, "realistic", tmp_path, spp=1, jpeg_chroma="4:2:2")
+    folder = next(tmp_path.glob("*-chroma422-seed3-spp1"))
+    truth = json.loads((folder / "scene-000" / "truth.json").read_text())
+    assert truth["deviations"]["image"]["chroma"] == "4:2:2"
+    data = (folder / "scene-000" / "front.jpg").read_bytes()
+    i = data.index(b"\xff\xc0")  # baseline start of frame: per component (id, sampling HV, table)
+    sampling = {data[i + 10 + 3 * c]: data[i + 11 + 3 * c] for c in range(data[i + 9])}
+    assert sampling == {1: 0x21, 2: 0x11, 3: 0x11}  # 4:2:2: the colour halved across only
+    assert set(scene.images) == {"front", "side"}

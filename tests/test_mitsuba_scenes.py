@@ -309,6 +309,29 @@ def test_jpeg_is_4_2_0(realistic):
     assert comps == {1: 0x22, 2: 0x11, 3: 0x11}
 
 
+def _sampling(data: bytes) -> dict[int, int]:
+    """A baseline JPEG's components: id -> sampling factors (H << 4 | V)."""
+    i = data.index(b"\xff\xc0")
+    return {data[i + 10 + 3 * c]: data[i + 11 + 3 * c] for c in range(data[i + 9])}
+
+
+def test_jpeg_chroma_setting_4_2_2_and_4_4_4():
+    rig = ms.load_rig(RIG2)
+    real = ms.PRESETS["realistic"]
+    for chroma, luma_sampling in (("4:2:2", 0x21), ("4:4:4", 0x11)):
+        scene = ms.make_scene(rig, 3, 2, (320, 180), real.override([f"jpeg_chroma={chroma}"]))
+        fmt = scene.deviations["image"]
+        assert fmt["format"] == "jpeg" and fmt["chroma"] == chroma
+        # The same scene otherwise: the same pose, the same quality.
+        base = ms.make_scene(rig, 3, 2, (320, 180), real)
+        assert scene.shape == base.shape and fmt["quality"] == base.deviations["image"]["quality"]
+        img = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+        ext, data = ms.encode(img, fmt)
+        assert ext == "jpg" and _sampling(data) == {1: luma_sampling, 2: 0x11, 3: 0x11}
+    with pytest.raises(ms.SceneError, match="not a valid value for jpeg_chroma"):
+        real.override(["jpeg_chroma=4:1:1"])
+
+
 def test_cache_reuses_a_scene_and_key_follows_the_arguments(realistic, tmp_path):
     folder, _ = realistic
     before = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
