@@ -94,7 +94,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ruanvision.geometry.camera import cameras_from_rig  # noqa: E402
-from ruanvision.rig import Rig, load_rig, resolve_rig, resolve_rig_path  # noqa: E402
+from ruanvision.rig import JPEG_CHROMA, Rig, load_rig, resolve_rig, resolve_rig_path  # noqa: E402
 from ruanvision.sim.scenes import (  # noqa: E402
     ideal_render,
     make_scene,
@@ -304,16 +304,17 @@ def report(label: str, sel: list[dict], plain: bool) -> dict:
     zp = np.array([z for r in found for z in r["z_pos"]])
     za = np.array([z for r in found for z in r["z_axis"]])
     rad = [r["radius"] for r in found]
-    cov1 = float(np.mean(np.concatenate([zp, za]) <= 1.0)) if len(zp) else math.nan
-    cov2 = float(np.mean(np.concatenate([zp, za]) <= 2.0)) if len(zp) else math.nan
 
-    def share(z: np.ndarray, k: float) -> float:
-        return 100 * float(np.mean(z <= k)) if len(z) else math.nan
+    def share(z: np.ndarray, k: float) -> float:  # of the errors within k sigma
+        return float(np.mean(z <= k)) if len(z) else math.nan
+
+    both = np.concatenate([zp, za])
+    cov1, cov2 = share(both, 1.0), share(both, 2.0)
     text = (f"{label:>16}  rings {len(vis):3d} seen by two, {len(found):3d} found, {len(wrong)} wrong"
             f" | position RMS {rms(pos):.3f} max {max(pos, default=math.nan):.3f} mm"
             f" | axis RMS {rms(ax):.3f} max {max(ax, default=math.nan):.2f} deg"
-            f" | within 1/2 sigma {100 * cov1:.0f}/{100 * cov2:.0f} % (position {share(zp, 1):.0f}/"
-            f"{share(zp, 2):.0f}, axis {share(za, 1):.0f}/{share(za, 2):.0f})"
+            f" | within 1/2 sigma {100 * cov1:.0f}/{100 * cov2:.0f} % (position {100 * share(zp, 1):.0f}/"
+            f"{100 * share(zp, 2):.0f}, axis {100 * share(za, 1):.0f}/{100 * share(za, 2):.0f})"
             f" | radius error RMS {rms(rad):.3f} mm")
     if plain:
         pp = [r["plain_pos"] for r in vis if not math.isnan(r.get("plain_pos", math.nan))]
@@ -486,7 +487,7 @@ def main() -> None:
     ap.add_argument("--lossless", action="store_true",
                     help="the same scenes with lossless frames, without the webcam's JPEG: what the "
                          "compression costs")
-    ap.add_argument("--jpeg-chroma", choices=("4:2:0", "4:2:2", "4:4:4"), default=None,
+    ap.add_argument("--jpeg-chroma", choices=JPEG_CHROMA, default=None,
                     help="the webcam JPEG with this chroma sampling, on either source (4:2:2: some "
                          "UVC webcams' MJPEG; Mitsuba's scenes are rendered again for it) (default: 4:2:0)")
     ap.add_argument("--blur-sweep", default=None, metavar="PX,PX,...",

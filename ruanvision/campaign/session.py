@@ -389,7 +389,7 @@ def _run(campaign: Campaign, hardware: Hardware, emit: Dispatcher, contents: Jou
                     tracker=hardware.tracker, clock=hardware.clock, emit=emit)
     try:
         if check_rest and n_done < n_plan:
-            rest = runner.check_rest(held_radii(contents))
+            rest = runner.check_rest(earlier)
             said = rest.get("warning") or rest["status"]
             emit(Event("rest_check", said, {"check": rest},
                        level="WARN" if rest["status"] != "ok" else "INFO"))

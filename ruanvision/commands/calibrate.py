@@ -45,7 +45,7 @@ from ..calibrate.poses import BoardPose, rotation_angle_deg
 from ..calibrate.rigfile import changed_lines, is_shipped, update_cameras, write_text_atomic
 from ..errors import InputError
 from ..geometry.camera import Camera, CameraGroup
-from ..hardware.cameras import IMAGE_SUFFIXES, LiveCameraSource, VideoFileSource, format_refused, image_files
+from ..hardware.cameras import IMAGE_SUFFIXES, LiveCameraSource, VideoFileSource, image_files
 from ..rig import Rig, resolve_rig, resolve_rig_path
 from . import FOURCC_HINT, add_rig_argument, bad_fourcc, device_spec, parse_assignments
 
@@ -335,10 +335,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
             source = VideoFileSource(args.video, args.every)
         else:
             camera = LiveCameraSource(args.live, spec.size_px, fourcc=args.camera_format or "")
-            if args.camera_format and camera.fourcc != args.camera_format:
-                camera.close()
-                raise format_refused(args.camera, args.live, camera.fourcc, args.camera_format,
-                                     spec.size_px)
+            camera.require_format(args.camera)
             source = camera
         live = args.live is not None
         policy = CapturePolicy(

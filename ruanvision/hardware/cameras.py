@@ -328,9 +328,17 @@ class LiveCameraSource:
             configure_capture(cap)
         #: The pixel format it delivers as opened ("" where the device does not say).
         self.fourcc = fourcc_text(cap.get(cv2.CAP_PROP_FOURCC))
+        self._asked, self._size_px = fourcc, size_px
         self._cap = cap
         self.index = index
         self._n = 0
+
+    def require_format(self, camera: str) -> None:
+        """Refuse a device that gives another pixel format than it was asked for:
+        closed, and the one-line :func:`format_refused` naming ``camera``."""
+        if self._asked and self.fourcc != self._asked:
+            self.close()
+            raise format_refused(camera, self.index, self.fourcc, self._asked, self._size_px)
 
     def read(self) -> tuple[str, np.ndarray] | None:
         ok, frame = self._cap.read()

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CameraError, CameraStopped
-from .cameras import CameraSource, FileStream, Frames, LiveCameraSource, format_refused
+from .cameras import CameraSource, FileStream, Frames, LiveCameraSource
 
 #: How long a stopping reader thread is waited for (a device read blocked in the driver is left).
 JOIN_TIMEOUT_S = 2.0
@@ -61,9 +61,7 @@ def device_stream(camera: str, device: int | str, size_px: tuple[int, int] | Non
     except CameraError:
         raise CameraError(f"camera {camera!r}: cannot open capture device {device!r} (is it plugged "
                           "in, or used by another program?)") from None
-    if fourcc and source.fourcc != fourcc:
-        source.close()
-        raise format_refused(camera, device, source.fourcc, fourcc, size_px)
+    source.require_format(camera)
 
     def read() -> Mapping[str, np.ndarray] | None:
         try:
