@@ -460,9 +460,17 @@ def blur_sweep(args: argparse.Namespace, base: Rig, sizes: list[tuple[int, int]]
     return _sweep("blur sweep", sources, one)
 
 
+class _Defaults(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default in its help, unless it has none or its help says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or "(default:" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=_Defaults)
     ap.add_argument("--source", default="sim,mitsuba", help="image sources, comma-separated")
     ap.add_argument("--preset", choices=("realistic", "ideal"), default="realistic",
                     help="with or without a real rig's deviations")
