@@ -415,6 +415,47 @@ def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body
     assert 0.7 * band.length_px < cut.length_px < 1.1 * band.length_px
 
 
+def test_a_band_touched_by_a_cable_of_its_colour_on_a_backdrop_as_bright_as_the_body_is_found(
+        sim_rig, scene, setup):
+    """A thin cable of seg2's colour touching one end of its band and running on, on a
+    backdrop as unsaturated and as bright as the body (so neither the pale-body nor the
+    brighter-body mask tells them apart): the band and the cable are one blob, too big to
+    be a band.
+    Opened with a disc thinner than the band, the blob loses the cable; the tracker then
+    finds seg2 where it is, from a band marked as cut out."""
+    cams, _ = setup
+    side = cams[1]
+    clean = Tracker(sim_rig).track(scene.images)
+    band = next(d for d in clean.detections[side.name] if d.marker == "seg2")
+    image = scene.images[side.name].copy()
+    x0, y0 = (band.centre_px - 200).astype(int)
+    box = image[y0:y0 + 400, x0:x0 + 400]
+    hsv = cv2.cvtColor(box, cv2.COLOR_BGR2HSV)
+    body = np.median(hsv[..., 2][(hsv[..., 1] < 60) & (hsv[..., 2] >= 90)])
+    backdrop = hsv[..., 2] < 90  # not the body, nor a band
+    # BGR: a cool grey of the body's brightness (value within 10 levels, saturation under 70).
+    box[backdrop] = (int(body), int(body) - 20, int(body) - 25)
+    colour = image[int(band.centroid_px[1]), int(band.centroid_px[0])].copy()
+    across = band.axis_dir
+    along = np.array([across[1], -across[0]])
+    end = band.centre_px + (0.5 * band.length_px - 1.0) * along
+    far = end + 200.0 * (along - across) / np.sqrt(2.0)  # off diagonally, away from the body
+    layer = image.copy()
+    cv2.line(layer, tuple(np.round(end).astype(int)), tuple(np.round(far).astype(int)),
+             colour.tolist(), 3, cv2.LINE_AA)
+    behind = np.zeros(image.shape[:2], bool)
+    behind[y0:y0 + 400, x0:x0 + 400] = backdrop
+    image[behind] = layer[behind]
+    images = {**scene.images, side.name: image}
+    result = Tracker(sim_rig).track(images)
+    for i, m in enumerate(result.markers):
+        assert m.found, (m.name, m.reason)
+        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
+    cut = next(d for d in result.detections[side.name] if d.marker == "seg2")
+    assert cut.cut_out
+    assert 0.8 * band.length_px < cut.length_px < 1.1 * band.length_px
+
+
 def test_a_band_cut_out_of_clutter_is_trusted_at_the_other_rings_radius_when_the_rigs_is_off(
         sim_rig, scene, setup, monkeypatch):
     """A band cut out of clutter has no silhouettes of its own, so it is trusted only at

@@ -47,6 +47,7 @@ _SIDE_STEP_PX = 1.5  # spacing of the silhouette profiles (a silhouette is short
 _MAX_GREY_SATURATION = 0.35
 _MIN_COLOUR_LEVELS = 30.0  # and by at least this many levels (0-255) between its channels
 _HIGHLIGHT_VALUE = 190  # HSV value (0-255) from which a pixel may be a highlight on a band
+_PIECE_OF_BLOB = 0.9  # a blob opened at its necks: its pieces under this share of its area
 # sRGB levels -> linear light (0-255): a camera's optics and pixels mix light
 # linearly and the sRGB encoding comes after, so an edge's blurred step is
 # symmetric in linear light and not in the levels.
@@ -1106,7 +1107,9 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
     are not measured (clutter of a ring's colour makes many such blobs).
     on_body: groups whose candidates are looked for on the body too, however
     many the frame gave (the band cut out of a blob it makes with clutter of
-    its colour behind it: for when the views did not agree on the others).
+    its colour behind it: for when the views did not agree on the others);
+    where that cuts out nothing new, the blobs of their colour opened at their
+    necks (clutter that only touches the band).
     jpeg: whether the image is a JPEG frame (the bands say so, for their
     uncertainty), else measured from it (:func:`jpeg_blocks`).
     """
@@ -1127,6 +1130,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         attempts.append("full")
         if region is not None:
             attempts.append("on the body")
+            if gi in on_body:
+                attempts.append("opened")
         found: list[BandDetection] = []
         rejected: list[str] = []
         n_pixels = 0
@@ -1141,7 +1146,10 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                         image, (w_img // step, h_img // step), interpolation=cv2.INTER_NEAREST)
                     full = _Colours(small, settings)
                 mask = full.mask(group)
-                if roi == "on the body" and region is not None:
+                if roi == "opened" and region is not None:
+                    # Cut out along the body gave nothing new: every blob opened.
+                    cands = _pieces(mask, region, group, step, settings)
+                elif roi == "on the body" and region is not None:
                     # A band touching clutter of its colour makes one blob with it;
                     # the band is the part of it with the pale body either side.
                     band_px = region.max_length_px * group.thickness_ratio / step
@@ -1187,15 +1195,23 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 cands = sized
             # Clutter of the rings' colours makes more blobs than markers: measure
             # a few more, largest first.
-            n_measured = (len(group.markers) + settings.max_extra_blobs) * (2 if roi == "on the body" else 1)
+            cut = roi in ("on the body", "opened")
+            n_measured = (len(group.markers) + settings.max_extra_blobs) * (2 if cut else 1)
             for cand in cands[:n_measured]:
                 try:
                     d = _measure(image, cand, group, settings, base_px, camera.name, frame)
-                    found.append(_cut_out(d) if roi == "on the body" else d)
+                    found.append(_cut_out(d) if cut else d)
                 except _Rejected as why:
                     rejected.append(str(why))
-            if roi == "on the body":
-                found = found + kept
+            if cut:
+                # What the whole frame gave stays a candidate; a band cut out along the
+                # body ends the search, else its blob is opened at its necks.
+                merged = _drop_duplicates(found + kept)
+                gained, found = len(merged) > len(kept), merged
+                if gained:
+                    break
+                kept = merged
+                continue
             found = _drop_duplicates(found)
             if len(found) >= len(group.markers) and not (roi == "full" and gi in on_body):
                 break
@@ -1344,6 +1360,31 @@ def _band_sized(reach: Reach, cand: _Candidate) -> bool:
     x0, y0, x1, y1 = cand.box
     w, h = x1 - x0 + 1, y1 - y0 + 1
     return max(w, h) <= 1.3 * reach.max_length_px + 4 and math.hypot(w, h) >= 0.6 * reach.min_length_px
+
+
+def _pieces(mask: np.ndarray, region: Reach, group: ColourGroup, step: int,
+            settings: TrackerSettings) -> list[_Candidate]:
+    """Clutter of a band's colour that meets it only at a neck (a cable, a wire, a
+    disc's rim just touching it) makes one blob with it whatever the body's shade:
+    opened with a disc of under half the band's thickness, the blob comes apart
+    there. The pieces that came off a blob (under ``_PIECE_OF_BLOB`` of its area),
+    in ``region``, largest first."""
+    band_px = region.max_length_px * group.thickness_ratio / step
+    k_open = max(3, 2 * round(0.2 * band_px) + 1)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open, k_open))
+    opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc)
+    n, piece_of, piece_stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    if n <= 1:
+        return []
+    _, blob_of, blob_stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    _, first = np.unique(piece_of, return_index=True)  # a pixel of each piece (0: the background)
+    blob = blob_of.reshape(-1)[first]
+    area = cv2.CC_STAT_AREA
+    keep = [k for k in range(1, n) if piece_stats[k, area] < _PIECE_OF_BLOB * blob_stats[blob[k], area]]
+    if not keep:
+        return []
+    pieces = _blobs(np.isin(piece_of, keep).astype(np.uint8) * 255, step, (0, 0), settings.min_area_px)[0]
+    return [c for c in pieces if _within(region.polygon_px, c)]
 
 
 def _cut_out(d: BandDetection) -> BandDetection:
