@@ -86,6 +86,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import zlib  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -544,7 +545,6 @@ def main() -> None:
     held += f"; the webcam's JPEG {args.jpeg_chroma}" if args.jpeg_chroma else ""
     print(f"{base.name}: preset {args.preset}; sources {', '.join(sources)}; sizes "
           f"{', '.join(f'{w}x{h}' for w, h in sizes)}; one thread{held}")
-    held_rng = np.random.default_rng(args.seed)
     verdicts = []
     t0 = time.perf_counter()
     for source in sources:
@@ -559,6 +559,8 @@ def main() -> None:
             scenes = mitsuba_scenes(rig_path, sizes, args.mitsuba_scenes, args.seed, args.preset,
                                     args.mitsuba_cache, args.spp, lossless=args.lossless,
                                     jpeg_chroma=args.jpeg_chroma)
+        # Each source draws its held radii's errors apart: the same whichever others run.
+        held_rng = np.random.default_rng([args.seed, zlib.crc32(source.encode())])
         rows = []
         for scene in scenes:
             rows += measure(scene, plain=source == "sim", held_mm=args.held_radius, rng=held_rng)
