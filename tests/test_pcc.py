@@ -119,6 +119,19 @@ def test_noise_gives_proportionate_errors():
         assert abs((seg.phi_deg - math.degrees(p) + 180) % 360 - 180) < 3.0
 
 
+@pytest.mark.parametrize("first", [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, -20.0]])
+def test_a_marker_on_or_behind_its_segments_base_is_fitted_badly_not_refused(first):
+    """A measured marker at (or behind) the robot's base is a bad measurement, and the
+    arcs fitted to it say so by their residual; it is not an exception (the closed-form
+    start put the segment's length under its bound, or divided by a zero chord)."""
+    pos, axes = ROBOT.markers(np.array([[0.004, 0.5, 77.0], [0.007, -2.0, 74.0], [0.003, 1.0, 79.0]]))
+    pos[0] = first
+    fit = fit_arcs(ROBOT, pos, axes)
+    assert math.isfinite(fit.residual_mm) and fit.residual_mm > 1.0
+    for seg, rest in zip(fit.segments, ROBOT.segment_lengths_mm, strict=True):
+        assert math.isfinite(seg.s_mm) and seg.s_mm >= 0.05 * rest - 1e-9
+
+
 def test_unmeasured_marker_leaves_that_segment_and_the_next_unfitted():
     pos, axes = ROBOT.markers(np.array([[0.004, 0.5, 77.0], [0.007, -2.0, 74.0], [0.003, 1.0, 79.0]]))
     pos[1] = np.nan

@@ -245,6 +245,8 @@ class ArcFit:
 def _closed_form(p_local: F64, u_local: F64 | None, at_ratio: float) -> tuple[F64, float]:
     """Bend vector and length of an arc from one marker seen in the segment's base frame."""
     chord = float(np.linalg.norm(p_local))
+    if chord < 1e-9:  # a marker on its segment's base (a bad measurement): no arc to read
+        return np.zeros(2), 0.0
     if u_local is not None and np.isfinite(u_local).all():
         u = u_local / np.linalg.norm(u_local)
         theta = math.acos(max(-1.0, min(1.0, u[2])))
@@ -322,6 +324,9 @@ def fit_arcs(robot: PccRobot, positions_mm: object, axes: object | None = None, 
         x0 = np.concatenate([bend0[:nf].ravel(), len0[:nf]])
         scale = np.concatenate([np.full(2 * nf, 1e-3), rest[:nf]])
         lower = np.concatenate([np.full(2 * nf, -np.inf), 0.05 * rest[:nf]])
+        # The closed form is only a start: a marker at or beyond its segment's base
+        # (a bad measurement) puts its length under the bound.
+        x0 = np.maximum(x0, lower)
         sol = least_squares(residuals, x0, x_scale=scale, method="trf",
                             bounds=(lower, np.full(3 * nf, np.inf)),
                             xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
