@@ -362,6 +362,37 @@ def test_a_journal_without_frame_hashes_still_resumes_with_a_warning(folder, fak
     assert code == 2 and "not a whole JPEG" in one_line_error(err)
 
 
+def test_frames_of_a_step_the_journal_does_not_hold_go_aside_and_the_step_is_measured_anew(
+        folder, fake_cli, capsys):
+    """A run stopped between writing a step's frames and committing it leaves a frame folder
+    the journal holds no record of; here one whose camera file is a folder too (written
+    over, the resume stopped half-way with exit 2 and left a half-built frame). The resume
+    keeps that folder aside, whole, and measures the step into a new one."""
+    d = folder("half")
+    stale = d / "frames" / "step-0002"
+    stale.mkdir(parents=True, exist_ok=True)
+    (stale / "front-0.jpg").write_bytes(b"stale")
+    (stale / "side-0.jpg").mkdir()
+    code, _, err = resume(capsys, d)
+    assert code == 0, err
+    assert "1 frame folder(s) of steps the journal holds no record of" in err
+    assert sorted(read_journal(d / "journal.jsonl").done) == [0, 1, 2, 3]
+    kept = list((d / "kept").glob("*/frames/step-0002"))
+    assert len(kept) == 1 and (kept[0] / "front-0.jpg").read_bytes() == b"stale"
+    assert (stale / "side-0.jpg").is_file() and (stale / "side-0.jpg").read_bytes()[:2] == b"\xff\xd8"
+    assert not list(d.glob("frames/step-*/.*.new"))
+    assert verify(d) == []
+
+
+def test_a_file_that_cannot_be_swapped_in_leaves_no_half_built_replacement(tmp_path):
+    from ruanvision.campaign.folder import write_atomically
+
+    (tmp_path / "side-0.jpg").mkdir()  # a folder where the file goes
+    with pytest.raises(IsADirectoryError):
+        write_atomically(tmp_path / "side-0.jpg", b"\xff\xd8")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["side-0.jpg"]
+
+
 # -- defect 5: a journal, frames or recording of another campaign ---------------------------
 
 @pytest.mark.parametrize("name", ["journal.jsonl", "campaign.rrd"])

@@ -184,11 +184,11 @@ def staged(path: Path) -> Iterator[Path]:
     new = staging_path(path)
     try:
         yield new
+        swap_in(new, path)  # (a folder in the file's place, a full disk: nothing left behind)
     except BaseException:
         with contextlib.suppress(OSError):
             new.unlink()
         raise
-    swap_in(new, path)
 
 
 def write_atomically(path: Path, data: bytes) -> None:

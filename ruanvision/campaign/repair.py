@@ -39,7 +39,7 @@ from .journal import (
 from .outputs import FrameProblem, check_frames, frame_file, step_dir
 from .recording import RECORDING_NAME
 from .records import StepRecord
-from .session import Campaign, check_recording_identity, from_header, read_old_recording
+from .session import Campaign, check_recording_identity, from_header, read_old_recording, step_dirs
 
 #: Problems named in full in the one-line refusal; the rest are counted.
 SHOWN = 3
@@ -101,6 +101,13 @@ def check_resume(folder: Path, *, remeasure: Sequence[int] = (), set_aside_lines
     check_recording_identity(campaign, read_old_recording(rrd), rrd)
     checked = Checked(campaign, contents, event)
     checked.move_aside = [step_dir(folder, i) for i in sorted(set(remeasure)) if step_dir(folder, i).exists()]
+    # Frames of steps the journal holds no record of (a run stopped between writing a
+    # step's frames and committing it) are no measurement, but they are not deleted or
+    # written over either: they go aside too, and those steps are measured into new folders.
+    recorded = {StepRecord.from_dict(raw).index for raw in contents.steps}
+    stale = [p for p in step_dirs(folder) if (k := _step_index(p.name)) is not None
+             and k not in recorded and p not in checked.move_aside]
+    checked.move_aside += stale
 
     problems: list[FrameProblem] = []
     unhashed = total = 0
@@ -116,11 +123,20 @@ def check_resume(folder: Path, *, remeasure: Sequence[int] = (), set_aside_lines
         problems = _plan_recovery(checked, problems)
     if problems:
         raise CampaignError(_refusal(folder, problems, total, recover))
+    if stale:
+        checked.notes.append(f"{len(stale)} frame folder(s) of steps the journal holds no record of "
+                             f"go to {folder / KEPT_DIR}/: those steps are measured again")
     if remeasure:
         checked.notes.append(f"step(s) {', '.join(map(str, sorted(remeasure)))} set aside: measured "
                              "again; their old records stay in the journal"
                              + (f", their frames go to {folder / KEPT_DIR}/" if checked.move_aside else ""))
     return checked
+
+
+def _step_index(name: str) -> int | None:
+    """The step a frame folder's name (``step-0007``) is for; None for any other name."""
+    digits = name.removeprefix("step-")
+    return int(digits) if digits != name and digits.isascii() and digits.isdigit() else None
 
 
 def _refusal(folder: Path, problems: Sequence[FrameProblem], total: int, recovered: bool) -> str:
