@@ -406,13 +406,19 @@ def test_a_band_merged_with_clutter_on_a_grey_backdrop_is_cut_out_along_the_body
     cams, _ = setup
     side = cams[1]
     images, band = _seg2_merged_with_clutter(sim_rig, scene, side)
+    _assert_seg2_found_cut_out(sim_rig, scene, images, side, band, shortest=0.7)
+
+
+def _assert_seg2_found_cut_out(sim_rig, scene, images, side, band, shortest):
+    """Every marker found within 0.3 mm, seg2 from a band cut out in ``side``'s view, of
+    more than ``shortest`` and under 1.1 times the clean frame's band length."""
     result = Tracker(sim_rig).track(images)
     for i, m in enumerate(result.markers):
         assert m.found, (m.name, m.reason)
         assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
     cut = next(d for d in result.detections[side.name] if d.marker == "seg2")
     assert cut.cut_out
-    assert 0.7 * band.length_px < cut.length_px < 1.1 * band.length_px
+    assert shortest * band.length_px < cut.length_px < 1.1 * band.length_px
 
 
 def test_a_band_touched_by_a_cable_of_its_colour_on_a_backdrop_as_bright_as_the_body_is_found(
@@ -446,14 +452,8 @@ def test_a_band_touched_by_a_cable_of_its_colour_on_a_backdrop_as_bright_as_the_
     behind = np.zeros(image.shape[:2], bool)
     behind[y0:y0 + 400, x0:x0 + 400] = backdrop
     image[behind] = layer[behind]
-    images = {**scene.images, side.name: image}
-    result = Tracker(sim_rig).track(images)
-    for i, m in enumerate(result.markers):
-        assert m.found, (m.name, m.reason)
-        assert np.linalg.norm(m.position_mm - scene.positions_mm[i]) < 0.3, m.name
-    cut = next(d for d in result.detections[side.name] if d.marker == "seg2")
-    assert cut.cut_out
-    assert 0.8 * band.length_px < cut.length_px < 1.1 * band.length_px
+    _assert_seg2_found_cut_out(sim_rig, scene, {**scene.images, side.name: image}, side, band,
+                               shortest=0.8)
 
 
 def test_a_band_cut_out_of_clutter_is_trusted_at_the_other_rings_radius_when_the_rigs_is_off(

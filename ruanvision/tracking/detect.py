@@ -1152,7 +1152,7 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 elif roi == "on the body" and region is not None:
                     # A band touching clutter of its colour makes one blob with it;
                     # the band is the part of it with the pale body either side.
-                    band_px = region.max_length_px * group.thickness_ratio / step
+                    band_px = _band_thickness_px(region, group, step)
                     cands, n_pixels = _blobs(cv2.bitwise_and(mask, full.around_body(band_px)), step,
                                              (0, 0), settings.min_area_px)
                     # Against an unsaturated backdrop the blob runs on along the clutter:
@@ -1362,6 +1362,11 @@ def _band_sized(reach: Reach, cand: _Candidate) -> bool:
     return max(w, h) <= 1.3 * reach.max_length_px + 4 and math.hypot(w, h) >= 0.6 * reach.min_length_px
 
 
+def _band_thickness_px(region: Reach, group: ColourGroup, step: int) -> float:
+    """A band's largest thickness where ``region`` is, in a mask subsampled by ``step``."""
+    return region.max_length_px * group.thickness_ratio / step
+
+
 def _pieces(mask: np.ndarray, region: Reach, group: ColourGroup, step: int,
             settings: TrackerSettings) -> list[_Candidate]:
     """Clutter of a band's colour that meets it only at a neck (a cable, a wire, a
@@ -1369,8 +1374,7 @@ def _pieces(mask: np.ndarray, region: Reach, group: ColourGroup, step: int,
     opened with a disc of under half the band's thickness, the blob comes apart
     there. The pieces that came off a blob (under ``_PIECE_OF_BLOB`` of its area),
     in ``region``, largest first."""
-    band_px = region.max_length_px * group.thickness_ratio / step
-    k_open = max(3, 2 * round(0.2 * band_px) + 1)
+    k_open = max(3, 2 * round(0.2 * _band_thickness_px(region, group, step)) + 1)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open, k_open))
     opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc)
     n, piece_of, piece_stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
