@@ -659,3 +659,65 @@ def test_a_jpeg_frame_is_measured_as_one_whatever_its_chroma_sampling(sim_rig, s
         assert len(bands) == len(sim_rig.markers)
         assert all(d.jpeg is jpeg for d in bands)
         assert (len(calls) == len(bands)) if jpeg else not calls
+
+
+def _tip_band_before_a_disc_of_its_colour():
+    """A drawn frame: a pale body (shaded across) down to a blue tip band, the end disc's
+    white rim below it, on a dark backdrop, and a blue disc behind the tip that meets the
+    band's whole bottom and both its ends: one blob with no neck. The band spans
+    x 150-249, y 200-219."""
+    image = np.full((400, 400, 3), 40, np.uint8)
+    xs = np.arange(150, 250)
+    shade = (120 + 90 * np.cos(np.linspace(-1.2, 1.2, len(xs)))).astype(np.uint8)
+    image[0:200, 150:250] = np.stack([shade, shade + 4, shade + 8], axis=-1)[None]
+    image[200:220, 150:250] = (200, 60, 30)  # BGR: the band
+    image[220:224, 146:254] = (235, 238, 240)  # the end disc's rim
+    behind = np.zeros((400, 400), np.uint8)
+    cv2.circle(behind, (200, 215), 85, 255, -1)
+    image[(behind > 0) & (image[..., 0] == 40)] = (200, 60, 30)
+    return image
+
+
+def test_a_tip_band_before_a_disc_of_its_colour_is_cut_between_the_bodys_silhouettes(sim_rig):
+    """The band and the disc are one blob, and opening does not part them (no neck): cut
+    between the body's silhouettes from its end, out to a band's thickness, the blob gives
+    the band, its ends where the body's silhouettes are (the Mitsuba scenes where the
+    closed body masks took the backdrop or part of the clutter with it are in the
+    closing note; here they would serve too)."""
+    from ruanvision.tracking import detect as d
+    from ruanvision.tracking.model import Reach
+
+    image = _tip_band_before_a_disc_of_its_colour()
+    groups = colour_groups(marker_models(sim_rig), sim_rig.tracker)
+    blue = next(g for g in groups if g.color_rgb[2] > g.color_rgb[0])
+    region = Reach(np.array([[0.0, 0.0], [399.0, 0.0], [399.0, 399.0], [0.0, 399.0]]), 80.0, 110.0)
+    settings = dataclasses.replace(sim_rig.tracker, search_step_px=1)
+    colours = d._Colours(image, settings)
+    mask = colours.mask(blue)
+    # Opening finds no piece of it.
+    assert not d._pieces(mask, region, blue, 1, settings)
+    cands = d._strips(mask, colours, region, blue, 1, settings)
+    assert len(cands) == 1
+    x0, y0, x1, y1 = cands[0].box
+    assert abs(x0 - 150) <= 2 and abs(x1 - 249) <= 2
+    assert abs(y0 - 200) <= 2 and abs(y1 - 219) <= 2
+    band = d._measure(image, cands[0], blue, settings, np.array([200.0, -500.0]), "side", {"jpeg": False})
+    assert band.length_px == pytest.approx(100.0, abs=3.0)
+    assert band.width_px == pytest.approx(20.0, abs=1.5)
+    assert band.centre_px == pytest.approx([199.5, 209.5], abs=1.5)
+
+
+def test_a_blob_without_the_body_beside_it_is_not_cut_into_a_band(sim_rig):
+    """The same disc and band without the body: nothing pale of the body's width touches
+    the blob, so nothing is cut out of it (clutter alone is never made a band)."""
+    from ruanvision.tracking import detect as d
+    from ruanvision.tracking.model import Reach
+
+    image = _tip_band_before_a_disc_of_its_colour()
+    image[0:200, 150:250] = 40
+    groups = colour_groups(marker_models(sim_rig), sim_rig.tracker)
+    blue = next(g for g in groups if g.color_rgb[2] > g.color_rgb[0])
+    region = Reach(np.array([[0.0, 0.0], [399.0, 0.0], [399.0, 399.0], [0.0, 399.0]]), 80.0, 110.0)
+    settings = dataclasses.replace(sim_rig.tracker, search_step_px=1)
+    colours = d._Colours(image, settings)
+    assert d._strips(colours.mask(blue), colours, region, blue, 1, settings) == []

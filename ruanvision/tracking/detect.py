@@ -214,9 +214,18 @@ class _Colours:
     def around_bright_body(self, box: tuple[int, int, int, int], band_px: float) -> np.ndarray | None:
         """:meth:`around_body` in ``box`` (x0, y0, x1, y1 exclusive, this image's
         pixels) for a backdrop as unsaturated as the body (a grey wall, a grey-green
-        cloth): there the body is the brighter of the two, pale is also brighter than
-        Otsu's level between them (in a 5-pixel mean that noise does not speckle).
+        cloth): there the body is the brighter of the two (:meth:`_brighter`).
         None where the box's pale pixels are all dark or nearly one level."""
+        bright = self._brighter(box)
+        if bright is None:
+            return None
+        k = max(3, 2 * round(0.75 * band_px) + 1)
+        return cv2.morphologyEx(bright, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+
+    def _brighter(self, box: tuple[int, int, int, int]) -> np.ndarray | None:
+        """uint8 mask in ``box`` of the pale pixels brighter than Otsu's level between
+        the box's pale pixels (in a 5-pixel mean that noise does not speckle), or None
+        where those are all dark or nearly one level."""
         x0, y0, x1, y1 = box
         hsv = cv2.blur(self.hsv[y0:y1, x0:x1], (5, 5))
         unsat = cv2.inRange(hsv, (0, 0, 60), (255, 70, 255))
@@ -227,9 +236,16 @@ class _Colours:
         lo, hi = values[values < level], values[values >= level]
         if level <= 80 or not lo.size or not hi.size or float(hi.mean()) - float(lo.mean()) < 30.0:
             return None
-        k = max(3, 2 * round(0.75 * band_px) + 1)
-        bright = cv2.inRange(hsv, (0, 0, int(level)), (255, 70, 255))
-        return cv2.morphologyEx(bright, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        return cv2.inRange(hsv, (0, 0, int(level)), (255, 70, 255))
+
+    def body_near(self, box: tuple[int, int, int, int]) -> list[np.ndarray]:
+        """The body's pixels in ``box`` (x0, y0, x1, y1 exclusive, this image's
+        pixels), bool masks to try in turn: the pale ones, then, against a backdrop
+        as unsaturated as the body, the brighter of those (:meth:`_brighter`)."""
+        x0, y0, x1, y1 = box
+        pale = cv2.inRange(self.hsv[y0:y1, x0:x1], (0, 0, 60), (255, 70, 255)) > 0
+        bright = self._brighter(box)
+        return [pale] if bright is None else [pale, bright > 0]
 
     def mask(self, group: ColourGroup) -> np.ndarray:
         """uint8 mask of the pixels of ``group``'s colour."""
@@ -1093,7 +1109,8 @@ def _polygon_centroid(poly: F64) -> tuple[F64, float]:
 def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup],
                 settings: TrackerSettings, *, rois: Mapping[int, tuple[int, int, int, int]] | None = None,
                 regions: Mapping[int, Reach] | None = None,
-                on_body: frozenset[int] = frozenset(), jpeg: bool | None = None) -> ViewDetections:
+                on_body: frozenset[int] = frozenset(), strips: frozenset[int] = frozenset(),
+                jpeg: bool | None = None) -> ViewDetections:
     """Every band-shaped blob of each colour group in one BGR uint8 image:
     candidates, not yet markers (which is which is for the views together to
     say, :mod:`~ruanvision.tracking.associate`).
@@ -1110,6 +1127,10 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
     its colour behind it: for when the views did not agree on the others);
     where that cuts out nothing new, the blobs of their colour opened at their
     necks (clutter that only touches the band).
+    strips: groups (of ``on_body``) whose blobs are also cut between the body's
+    silhouettes (a band in front of clutter of its colour, :func:`_strips`), the
+    pieces added to what the other attempts gave: for when those did not let the
+    views agree either.
     jpeg: whether the image is a JPEG frame (the bands say so, for their
     uncertainty), else measured from it (:func:`jpeg_blocks`).
     """
@@ -1132,6 +1153,8 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
             attempts.append("on the body")
             if gi in on_body:
                 attempts.append("opened")
+            if gi in on_body and gi in strips:
+                attempts.append("strips")
         found: list[BandDetection] = []
         rejected: list[str] = []
         n_pixels = 0
@@ -1149,6 +1172,9 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 if roi == "opened" and region is not None:
                     # Cut out along the body gave nothing new: every blob opened.
                     cands = _pieces(mask, region, group, step, settings)
+                elif roi == "strips" and region is not None:
+                    # Nor did opening: the blobs cut between the body's silhouettes.
+                    cands = _strips(mask, full, region, group, step, settings)
                 elif roi == "on the body" and region is not None:
                     # A band touching clutter of its colour makes one blob with it;
                     # the band is the part of it with the pale body either side.
@@ -1195,7 +1221,7 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 cands = sized
             # Clutter of the rings' colours makes more blobs than markers: measure
             # a few more, largest first.
-            cut = roi in ("on the body", "opened")
+            cut = roi in ("on the body", "opened", "strips")
             n_measured = (len(group.markers) + settings.max_extra_blobs) * (2 if cut else 1)
             for cand in cands[:n_measured]:
                 try:
@@ -1208,7 +1234,7 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
                 # body ends the search, else its blob is opened at its necks.
                 merged = _drop_duplicates(found + kept)
                 gained, found = len(merged) > len(kept), merged
-                if gained:
+                if gained and not (gi in strips and roi != "strips"):
                     break
                 kept = merged
                 continue
@@ -1389,6 +1415,97 @@ def _pieces(mask: np.ndarray, region: Reach, group: ColourGroup, step: int,
         return []
     pieces = _blobs(np.isin(piece_of, keep).astype(np.uint8) * 255, step, (0, 0), settings.min_area_px)[0]
     return [c for c in pieces if _within(region.polygon_px, c)]
+
+
+def _strips(mask: np.ndarray, colours: _Colours, region: Reach, group: ColourGroup, step: int,
+            settings: TrackerSettings) -> list[_Candidate]:
+    """A band in front of clutter of its colour (a disc or a card behind the robot's
+    tip) makes one blob with it, and nothing in the blob's outline, opened or not,
+    says where the band ends: the body's silhouettes do. Per blob of the colour (the
+    largest few): the body's pieces touching it (pale, or, against a backdrop as
+    pale, brighter than it: :meth:`_Colours.body_near`), the largest first, each
+    taken for the body if its end is a band's length wide in ``region``
+    (:func:`_strip_of`); the blob's pixels between its silhouettes, out to 1.3 band
+    thicknesses beyond its end, are the band. Those in ``region`` and band-sized,
+    largest first."""
+    longest, shortest = region.max_length_px / step, region.min_length_px / step
+    thick = _band_thickness_px(region, group, step)
+    n, label, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return []
+    h_img, w_img = mask.shape
+    order = np.argsort(-stats[1:, cv2.CC_STAT_AREA])[: len(group.markers) + settings.max_extra_blobs] + 1
+    margin = round(1.5 * longest) + 2
+    out: list[_Candidate] = []
+    for k in order:
+        x, y, w, h = (int(v) for v in stats[k, :4])
+        if stats[k, cv2.CC_STAT_AREA] * step * step < settings.min_area_px:
+            break
+        x0, y0 = max(0, x - margin), max(0, y - margin)
+        x1, y1 = min(w_img, x + w + margin), min(h_img, y + h + margin)
+        blob = (label[y0:y1, x0:x1] == k).astype(np.uint8)
+        dist = cv2.distanceTransform(1 - blob, cv2.DIST_L2, 3)  # from the blob, outside it
+        touch = dist <= 3.0
+        piece = None
+        for body in colours.body_near((x0, y0, x1, y1)):
+            body &= blob == 0
+            _, parts, pstats, _ = cv2.connectedComponentsWithStats(body.astype(np.uint8), connectivity=8)
+            ids = np.unique(parts[touch & body])
+            ids = ids[ids > 0]
+            for j in ids[np.argsort(-pstats[ids, cv2.CC_STAT_AREA])]:
+                piece = _strip_of(parts == j, blob, dist, longest, shortest, thick)
+                if piece is not None:
+                    break
+            if piece is not None:
+                break
+        if piece is None:
+            continue
+        cands = _blobs(piece, step, (x0 * step, y0 * step), settings.min_area_px)[0][:1]
+        out += [c for c in cands if _within(region.polygon_px, c) and _band_sized(region, c)]
+    out.sort(key=lambda c: -c.area_px)
+    return out
+
+
+def _strip_of(stub: np.ndarray, blob: np.ndarray, dist: np.ndarray, longest: float, shortest: float,
+              thick: float) -> np.ndarray | None:
+    """The part of ``blob`` (uint8 0/1) a band would be if ``stub`` (bool, the
+    same window) is the body beside it: the stub within 1.5 body widths of the
+    blob (``dist``: each pixel's distance from the blob), its principal axis for
+    the body's direction, its end's width for the body's (between ``shortest``
+    and ``longest``, a band's lengths here, or None), and per column across it
+    (1 px bins) where it ends; the blob's pixels between the silhouettes from
+    there out to 1.3 ``thick`` (uint8 0/255), or None."""
+    ys, xs = np.nonzero(stub & (dist <= 1.5 * longest))
+    if len(xs) < 0.5 * shortest * shortest:
+        return None
+    pts = np.column_stack([xs, ys]).astype(np.float64)
+    c0 = pts.mean(axis=0)
+    along = np.linalg.eigh(np.cov((pts - c0).T))[1][:, 1]
+    by, bx = np.nonzero(blob)
+    bpts = np.column_stack([bx, by]).astype(np.float64) - c0
+    if float(bpts.mean(axis=0) @ along) < 0:
+        along = -along  # toward the blob
+    across = np.array([-along[1], along[0]])
+    s, t = (pts - c0) @ along, (pts - c0) @ across
+    end = s >= np.percentile(s, 99) - 0.5 * shortest
+    lo, hi = np.percentile(t[end], [1, 99])
+    if not 0.8 * shortest <= hi - lo <= 1.2 * longest + 2:
+        return None  # not the body's width: the backdrop, a disc's rim, the body cut
+    first = math.floor(lo)
+    end_s = np.full(math.ceil(hi) - first + 1, -np.inf)
+    np.maximum.at(end_s, np.clip(np.round(t[end]).astype(np.int64) - first, 0, len(end_s) - 1), s[end])
+    filled = np.isfinite(end_s)
+    if filled.sum() < 0.5 * len(end_s):
+        return None
+    end_s = np.interp(np.arange(len(end_s)), np.flatnonzero(filled), end_s[filled])
+    bs, bt = bpts @ along, bpts @ across
+    rel = bs - end_s[np.clip(np.round(bt).astype(np.int64) - first, 0, len(end_s) - 1)]
+    keep = (bt >= lo - 1.0) & (bt <= hi + 1.0) & (rel >= -1.0) & (rel <= 1.3 * thick + 1.0)
+    if not keep.any():
+        return None
+    piece = np.zeros_like(blob)
+    piece[by[keep], bx[keep]] = 255
+    return piece
 
 
 def _cut_out(d: BandDetection) -> BandDetection:

@@ -259,6 +259,12 @@ class Tracker:
             # band with the wrong ends: look for it on the body as well.
             views = self._detect(images, False, on_body=lost, jpeg=jpeg)
             assoc = self._associate(views)
+            still = frozenset(self._colour_of[i] for i, h in enumerate(assoc.chosen) if h is None)
+            if still:
+                # Nor that: a band in front of clutter of its colour is cut out
+                # between the body's silhouettes as well.
+                views = self._detect(images, False, on_body=lost, strips=still, jpeg=jpeg)
+                assoc = self._associate(views)
         t1 = time.perf_counter()
 
         M = len(self.models)
@@ -309,13 +315,14 @@ class Tracker:
         return out
 
     def _detect(self, images: Mapping[str, np.ndarray], predicted: bool,
-                on_body: frozenset[int] = frozenset(), *, jpeg: Mapping[str, bool]
+                on_body: frozenset[int] = frozenset(), strips: frozenset[int] = frozenset(), *,
+                jpeg: Mapping[str, bool]
                 ) -> list[ViewDetections]:
         views = []
         for c, cam in enumerate(self.cameras):
             rois = self._predict(cam) if predicted else None
             views.append(detect_view(images[cam.name], cam, self.groups, self.settings, rois=rois,
-                                     regions=self._regions[c], on_body=on_body,
+                                     regions=self._regions[c], on_body=on_body, strips=strips,
                                      jpeg=jpeg[cam.name]))
         return views
 
