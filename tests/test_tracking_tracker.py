@@ -287,7 +287,8 @@ def test_a_band_whose_radius_disagrees_with_the_others_is_fitted_again_with_thei
     def spoil_first(cameras, models, edges, *args, **kwargs):
         fits = real(cameras, models, edges, *args, **kwargs)
         calls.append(([m.name for m in models], kwargs.get("held_radii_mm")))
-        if len(calls) == 1:  # the frame's fit: seg1 lands in the radius's other minimum
+        if models[0].name == "seg1" and kwargs["held_radii_mm"][0] is None:
+            # seg1 fitted with its radius free lands in the radius's other minimum.
             f = fits[0]
             fits[0] = dataclasses.replace(f, radius_mm=f.radius_mm + 1.5,
                                           body_radius_mm=f.body_radius_mm + 1.5,
@@ -304,12 +305,14 @@ def test_a_band_whose_radius_disagrees_with_the_others_is_fitted_again_with_thei
     assert out["seg1"].radius_mm == pytest.approx(seg2.radius_mm, abs=1e-3)
 
     # Where the others' radii fit worse than its own, the marker keeps its own fit:
-    # here refused for its radius, not found.
+    # here refused for its radius, not found (looked for again, alone, it is fitted the
+    # same way and refused again).
     calls.clear()
     monkeypatch.setattr(tracker_mod, "_AGREE_RMS_FACTOR", 0.0)
     monkeypatch.setattr(tracker_mod, "_AGREE_RMS_PX", 0.0)
     out = {m.name: m for m in Tracker(scene.rig).track(scene.images).markers}
-    assert len(calls) == 2 and not out["seg1"].found and "mm across" in out["seg1"].reason
+    assert [c[0] for c in calls] == [["seg1", "seg2"], ["seg1"], ["seg1"]]
+    assert not out["seg1"].found and "mm across" in out["seg1"].reason
 
 
 def test_held_radii_take_an_optional_sigma_and_refuse_bad_values(sim_rig):
@@ -434,3 +437,58 @@ def test_a_tracker_says_how_it_took_each_cameras_frames_and_can_be_told(sim_rig)
         told.assume_jpeg({"top": True})
     with pytest.raises(TrackingError, match="camera front: expected true or false"):
         told.assume_jpeg({"front": 1})
+
+
+def _first_fit_of_seg2_refused(monkeypatch, reason: str) -> list[tuple[frozenset[int], frozenset[int]]]:
+    """Make the tracker's first judgement of seg2's fit ``reason``: what a blob of
+    clutter with the band in it gives; the detections' on_body and strips, as asked."""
+    import ruanvision.tracking.tracker as tracker_mod
+
+    judged: list[str] = []
+    judge = tracker_mod.Tracker._judge
+
+    def first_refused(self, i, fit, cut=(), held=False):
+        judged.append(self.models[i].name)
+        if self.models[i].name == "seg2" and judged.count("seg2") == 1:
+            return reason
+        return judge(self, i, fit, cut, held)
+
+    asked: list[tuple[frozenset[int], frozenset[int]]] = []
+    detect = tracker_mod.Tracker._detect
+
+    def recorded(self, images, predicted, on_body=frozenset(), strips=frozenset(), *, jpeg):
+        asked.append((on_body, strips))
+        return detect(self, images, predicted, on_body, strips, jpeg=jpeg)
+
+    monkeypatch.setattr(tracker_mod.Tracker, "_judge", first_refused)
+    monkeypatch.setattr(tracker_mod.Tracker, "_detect", recorded)
+    return asked
+
+
+def test_a_marker_refused_for_its_bands_shape_is_looked_for_again(scenes, monkeypatch):
+    """A fit refused as a misfit (the views agreed on a blob of clutter with the band in
+    it) sends the tracker back to the frame for that colour: on the body, opened and cut
+    between the body's silhouettes; the band found there is reported, where it is."""
+    from ruanvision.tracking.tracker import _misfit_reason
+
+    scene = scenes[0]
+    asked = _first_fit_of_seg2_refused(monkeypatch, _misfit_reason(9.0, scene.rig.tracker))
+    tracker = Tracker(scene.rig)
+    result = {m.name: m for m in tracker.track(scene.images).markers}
+    blue = tracker._colour_of[[m.name for m in tracker.models].index("seg2")]
+    assert asked[-1] == (frozenset({blue}), frozenset({blue}))
+    for i, name in enumerate(("seg1", "seg2")):
+        assert result[name].found, result[name].reason
+        assert np.linalg.norm(result[name].position_mm - scene.positions_mm[i]) < 0.3
+
+
+def test_a_marker_found_at_two_places_is_not_looked_for_again(scenes, monkeypatch):
+    """Refused as ambiguous (two places fit), a marker stays so: a second look could
+    find one of them alone, and which is a guess."""
+    scene = scenes[0]
+    asked = _first_fit_of_seg2_refused(monkeypatch, "ambiguous: bands of its colour fit in the views "
+                                                    "at two places")
+    result = {m.name: m for m in Tracker(scene.rig).track(scene.images).markers}
+    assert not result["seg2"].found and result["seg2"].reason.startswith("ambiguous")
+    assert result["seg1"].found
+    assert all(not strips for _, strips in asked)

@@ -289,6 +289,7 @@ class Tracker:
                 results[i] = self._linear_result(i, pos[i], ax[i], start, seen)
         if to_refine:
             self._refine(to_refine, views, picks, assoc, pos, ax, results)
+            self._look_again(images, jpeg, to_refine, lost, picks, pos, ax, results)
         t3 = time.perf_counter()
 
         self._remember(results, pos, ax)
@@ -422,6 +423,43 @@ class Tracker:
             if fit is not None and not verdict:
                 self._fits[i] = fit
             results[i] = self._fit_result(i, fit, used, verdict)
+
+    def _look_again(self, images: Mapping[str, np.ndarray], jpeg: Mapping[str, bool], refined: list[int],
+                    searched: frozenset[int], picks: list[dict[int, BandDetection]], pos: F64, ax: F64,
+                    results: list[MarkerResult | None]) -> None:
+        """Markers whose fit was refused for its band's shape (a misfit, a band too
+        wide or too narrow: _BLOB_REFUSALS; the views agreed on a blob of clutter with
+        the band in it) are looked for again, as lost ones are: on the body, opened,
+        cut between the body's silhouettes; not those found at two places (what was
+        seen there stays so, whatever else a second look finds). A colour only
+        when every marker of it was refused (the others' bands stay theirs), and only
+        its markers' results change, where the new fit is found. ``searched``: the
+        colours already looked for on the body. In place: ``picks``, ``pos``, ``ax``
+        and ``results`` (what the frame reports)."""
+        refused = {i for i in refined if results[i] is not None and not results[i].found  # type: ignore[union-attr]
+                   and results[i].reason.startswith(_BLOB_REFUSALS)}  # type: ignore[union-attr]
+        colours = frozenset(g for g in {self._colour_of[i] for i in refused}
+                            if all(i in refused for i, c in enumerate(self._colour_of) if c == g))
+        if not colours:
+            return
+        fits = self._fits
+        again = self._detect(images, False, on_body=searched | colours, strips=colours, jpeg=jpeg)
+        assoc = self._associate(again)
+        idx = [i for i in sorted(refused) if self._colour_of[i] in colours and assoc.chosen[i] is not None]
+        new_picks = [self._picked(again, i, assoc.chosen[i]) for i in range(len(self.models))]
+        start, dirs = self._image_arrays(new_picks, use_centroids=False)
+        new_pos, _ = triangulate_centres(self.cameras, start)
+        new_ax = axis_from_planes(self.cameras, start, dirs)
+        idx = [i for i in idx if np.isfinite(new_ax[i]).all()]
+        if idx:
+            new: list[MarkerResult | None] = [None] * len(self.models)
+            self._refine(idx, again, new_picks, assoc, new_pos, new_ax, new)
+            for i in idx:
+                if new[i] is not None and new[i].found:  # type: ignore[union-attr]
+                    results[i], picks[i], pos[i], ax[i] = new[i], new_picks[i], new_pos[i], new_ax[i]
+                    if i in self._fits:
+                        fits[i] = self._fits[i]
+        self._fits = fits
 
     def _agree_radii(self, idx: list[int], picks: list[dict[int, BandDetection]],
                      fits: list[tuple[BandFit | None, list[int], str]]
@@ -687,6 +725,12 @@ def _carry(last: _Last, linear_mm: F64, linear_axis: F64,
         k /= sin
         u = u * cos + cross(k, u) * sin + k * np.dot(k, u) * (1.0 - cos)
     return last.centre_mm + shift, u / np.linalg.norm(u)
+
+
+# The refusals of a fit that say its bands are not the band's shape (the
+# model misfits them, or they make a band too wide or narrow for the rig):
+# :meth:`Tracker._look_again` looks for such a marker again.
+_BLOB_REFUSALS = ("the band model misfits its edges", "fitted band is")
 
 
 def _misfit_reason(rms: float, s: TrackerSettings) -> str:
