@@ -456,9 +456,9 @@ def _first_fit_of_seg2_refused(monkeypatch, reason: str) -> list[tuple[frozenset
     asked: list[tuple[frozenset[int], frozenset[int]]] = []
     detect = tracker_mod.Tracker._detect
 
-    def recorded(self, images, predicted, on_body=frozenset(), strips=frozenset(), *, jpeg):
+    def recorded(self, images, predicted, on_body=frozenset(), strips=frozenset(), **kwargs):
         asked.append((on_body, strips))
-        return detect(self, images, predicted, on_body, strips, jpeg=jpeg)
+        return detect(self, images, predicted, on_body, strips, **kwargs)
 
     monkeypatch.setattr(tracker_mod.Tracker, "_judge", first_refused)
     monkeypatch.setattr(tracker_mod.Tracker, "_detect", recorded)

@@ -257,13 +257,14 @@ class Tracker:
         if lost:
             # A band merged with clutter of its colour behind it can pass for a
             # band with the wrong ends: look for it on the body as well.
-            views = self._detect(images, False, on_body=lost, jpeg=jpeg)
+            whole = views
+            views = self._detect(images, False, on_body=lost, jpeg=jpeg, again=whole)
             assoc = self._associate(views)
             still = frozenset(self._colour_of[i] for i, h in enumerate(assoc.chosen) if h is None)
             if still:
                 # Nor that: a band in front of clutter of its colour is cut out
                 # between the body's silhouettes as well.
-                views = self._detect(images, False, on_body=lost, strips=still, jpeg=jpeg)
+                views = self._detect(images, False, on_body=still, strips=still, jpeg=jpeg, again=views)
                 assoc = self._associate(views)
         t1 = time.perf_counter()
 
@@ -289,7 +290,7 @@ class Tracker:
                 results[i] = self._linear_result(i, pos[i], ax[i], start, seen)
         if to_refine:
             self._refine(to_refine, views, picks, assoc, pos, ax, results)
-            self._look_again(images, jpeg, to_refine, lost, picks, pos, ax, results)
+            self._look_again(images, jpeg, to_refine, views, picks, pos, ax, results)
         t3 = time.perf_counter()
 
         self._remember(results, pos, ax)
@@ -317,14 +318,28 @@ class Tracker:
 
     def _detect(self, images: Mapping[str, np.ndarray], predicted: bool,
                 on_body: frozenset[int] = frozenset(), strips: frozenset[int] = frozenset(), *,
-                jpeg: Mapping[str, bool]
+                jpeg: Mapping[str, bool], again: list[ViewDetections] | None = None
                 ) -> list[ViewDetections]:
+        """Every view's candidates. ``again``: the views of a whole-frame look, of which
+        only the colours ``on_body`` are looked at again (the others' candidates kept)."""
         views = []
         for c, cam in enumerate(self.cameras):
-            rois = self._predict(cam) if predicted else None
-            views.append(detect_view(images[cam.name], cam, self.groups, self.settings, rois=rois,
-                                     regions=self._regions[c], on_body=on_body, strips=strips,
-                                     jpeg=jpeg[cam.name]))
+            if again is None:
+                rois = self._predict(cam) if predicted else None
+                views.append(detect_view(images[cam.name], cam, self.groups, self.settings, rois=rois,
+                                         regions=self._regions[c], on_body=on_body, strips=strips,
+                                         jpeg=jpeg[cam.name]))
+                continue
+            which = sorted(on_body)
+            sub = {g: k for k, g in enumerate(which)}
+            v = detect_view(images[cam.name], cam, [self.groups[g] for g in which], self.settings,
+                            regions={sub[g]: r for g, r in self._regions[c].items() if g in sub},
+                            on_body=frozenset(sub.values()),
+                            strips=frozenset(sub[g] for g in strips if g in sub), jpeg=jpeg[cam.name])
+            cands, reasons = list(again[c].candidates), list(again[c].reasons)
+            for g, k in sub.items():
+                cands[g], reasons[g] = v.candidates[k], v.reasons[k]
+            views.append(ViewDetections(cam.name, tuple(cands), tuple(reasons)))
         return views
 
     def _associate(self, views: list[ViewDetections]) -> Association:
@@ -425,7 +440,7 @@ class Tracker:
             results[i] = self._fit_result(i, fit, used, verdict)
 
     def _look_again(self, images: Mapping[str, np.ndarray], jpeg: Mapping[str, bool], refined: list[int],
-                    searched: frozenset[int], picks: list[dict[int, BandDetection]], pos: F64, ax: F64,
+                    views: list[ViewDetections], picks: list[dict[int, BandDetection]], pos: F64, ax: F64,
                     results: list[MarkerResult | None]) -> None:
         """Markers whose fit was refused for its band's shape (a misfit, a band too
         wide or too narrow: _BLOB_REFUSALS; the views agreed on a blob of clutter with
@@ -433,9 +448,9 @@ class Tracker:
         cut between the body's silhouettes; not those found at two places (what was
         seen there stays so, whatever else a second look finds). A colour only
         when every marker of it was refused (the others' bands stay theirs), and only
-        its markers' results change, where the new fit is found. ``searched``: the
-        colours already looked for on the body. In place: ``picks``, ``pos``, ``ax``
-        and ``results`` (what the frame reports)."""
+        its markers' results change, where the new fit is found. ``views``: the
+        frame's (the other colours' candidates stay). In place: ``picks``, ``pos``,
+        ``ax`` and ``results`` (what the frame reports)."""
         refused = {i for i in refined if results[i] is not None and not results[i].found  # type: ignore[union-attr]
                    and results[i].reason.startswith(_BLOB_REFUSALS)}  # type: ignore[union-attr]
         colours = frozenset(g for g in {self._colour_of[i] for i in refused}
@@ -443,7 +458,7 @@ class Tracker:
         if not colours:
             return
         fits = self._fits
-        again = self._detect(images, False, on_body=searched | colours, strips=colours, jpeg=jpeg)
+        again = self._detect(images, False, on_body=colours, strips=colours, jpeg=jpeg, again=views)
         assoc = self._associate(again)
         idx = [i for i in sorted(refused) if self._colour_of[i] in colours and assoc.chosen[i] is not None]
         new_picks = [self._picked(again, i, assoc.chosen[i]) for i in range(len(self.models))]
