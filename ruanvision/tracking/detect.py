@@ -175,6 +175,11 @@ def colour_groups(models: Sequence[MarkerModel], settings: TrackerSettings) -> t
 
 # -- segmentation -----------------------------------------------------------
 
+def _pale(hsv: np.ndarray) -> np.ndarray:
+    """uint8 mask of the pale pixels of an HSV image: unsaturated and not dark, the body's."""
+    return cv2.inRange(hsv, (0, 0, 60), (255, 70, 255))
+
+
 class _Colours:
     """The hue and the saturation-and-brightness mask of one (sub)image, computed once."""
 
@@ -206,7 +211,7 @@ class _Colours:
         silhouettes. band_px: a band's largest width in this image's pixels."""
         k = max(3, 2 * round(0.75 * band_px) + 1)
         if k not in self._body:
-            pale = cv2.inRange(self.hsv, (0, 0, 60), (255, 70, 255))
+            pale = _pale(self.hsv)
             self._body[k] = cv2.morphologyEx(pale, cv2.MORPH_CLOSE,
                                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
         return self._body[k]
@@ -228,7 +233,7 @@ class _Colours:
         where those are all dark or nearly one level."""
         x0, y0, x1, y1 = box
         hsv = cv2.blur(self.hsv[y0:y1, x0:x1], (5, 5))
-        unsat = cv2.inRange(hsv, (0, 0, 60), (255, 70, 255))
+        unsat = _pale(hsv)
         values = cv2.extractChannel(hsv, 2)[unsat > 0]
         if values.size < 64:
             return None
@@ -243,7 +248,7 @@ class _Colours:
         pixels), bool masks to try in turn: the pale ones, then, against a backdrop
         as unsaturated as the body, the brighter of those (:meth:`_brighter`)."""
         x0, y0, x1, y1 = box
-        pale = cv2.inRange(self.hsv[y0:y1, x0:x1], (0, 0, 60), (255, 70, 255)) > 0
+        pale = _pale(self.hsv[y0:y1, x0:x1]) > 0
         bright = self._brighter(box)
         return [pale] if bright is None else [pale, bright > 0]
 
@@ -1152,9 +1157,7 @@ def detect_view(image: np.ndarray, camera: Camera, groups: Sequence[ColourGroup]
         if region is not None:
             attempts.append("on the body")
             if gi in on_body:
-                attempts.append("opened")
-            if gi in on_body and gi in strips:
-                attempts.append("strips")
+                attempts += ["opened", "strips"] if gi in strips else ["opened"]
         found: list[BandDetection] = []
         rejected: list[str] = []
         n_pixels = 0

@@ -257,8 +257,7 @@ class Tracker:
         if lost:
             # A band merged with clutter of its colour behind it can pass for a
             # band with the wrong ends: look for it on the body as well.
-            whole = views
-            views = self._detect(images, False, on_body=lost, jpeg=jpeg, again=whole)
+            views = self._detect(images, False, on_body=lost, jpeg=jpeg, again=views)
             assoc = self._associate(views)
             still = frozenset(self._colour_of[i] for i, h in enumerate(assoc.chosen) if h is None)
             if still:
@@ -269,10 +268,7 @@ class Tracker:
         t1 = time.perf_counter()
 
         M = len(self.models)
-        picks = [self._picked(views, i, h) for i, h in enumerate(assoc.chosen)]
-        start, dirs = self._image_arrays(picks, use_centroids=not s.refine)
-        pos, _ = triangulate_centres(self.cameras, start)
-        ax = axis_from_planes(self.cameras, start, dirs)
+        picks, start, pos, ax = self._linear_start(views, assoc, use_centroids=not s.refine)
         t2 = time.perf_counter()
 
         results: list[MarkerResult | None] = [None] * M
@@ -354,6 +350,15 @@ class Tracker:
         name = self.models[i].name
         return {c: views[c].candidates[g][p].with_marker(name) for c, p in enumerate(h.picks)
                 if p is not None}
+
+    def _linear_start(self, views: list[ViewDetections], assoc: Association, use_centroids: bool
+                      ) -> tuple[list[dict[int, BandDetection]], F64, F64, F64]:
+        """The bands each marker's hypothesis takes (:meth:`_picked`), their image
+        centres (C, M, 2), and the centres and axes (M, 3) triangulated from them."""
+        picks = [self._picked(views, i, h) for i, h in enumerate(assoc.chosen)]
+        start, dirs = self._image_arrays(picks, use_centroids=use_centroids)
+        pos, _ = triangulate_centres(self.cameras, start)
+        return picks, start, pos, axis_from_planes(self.cameras, start, dirs)
 
     def _image_arrays(self, picks: list[dict[int, BandDetection]], use_centroids: bool
                       ) -> tuple[F64, F64]:
@@ -451,8 +456,8 @@ class Tracker:
         its markers' results change, where the new fit is found. ``views``: the
         frame's (the other colours' candidates stay). In place: ``picks``, ``pos``,
         ``ax`` and ``results`` (what the frame reports)."""
-        refused = {i for i in refined if results[i] is not None and not results[i].found  # type: ignore[union-attr]
-                   and results[i].reason.startswith(_BLOB_REFUSALS)}  # type: ignore[union-attr]
+        refused = {i for i in refined if (r := results[i]) is not None and not r.found
+                   and r.reason.startswith(_BLOB_REFUSALS)}
         colours = frozenset(g for g in {self._colour_of[i] for i in refused}
                             if all(i in refused for i, c in enumerate(self._colour_of) if c == g))
         if not colours:
@@ -460,18 +465,15 @@ class Tracker:
         fits = self._fits
         again = self._detect(images, False, on_body=colours, strips=colours, jpeg=jpeg, again=views)
         assoc = self._associate(again)
-        idx = [i for i in sorted(refused) if self._colour_of[i] in colours and assoc.chosen[i] is not None]
-        new_picks = [self._picked(again, i, assoc.chosen[i]) for i in range(len(self.models))]
-        start, dirs = self._image_arrays(new_picks, use_centroids=False)
-        new_pos, _ = triangulate_centres(self.cameras, start)
-        new_ax = axis_from_planes(self.cameras, start, dirs)
-        idx = [i for i in idx if np.isfinite(new_ax[i]).all()]
+        new_picks, _, new_pos, new_ax = self._linear_start(again, assoc, use_centroids=False)
+        idx = [i for i in sorted(refused) if self._colour_of[i] in colours and assoc.chosen[i] is not None
+               and np.isfinite(new_ax[i]).all()]
         if idx:
             new: list[MarkerResult | None] = [None] * len(self.models)
             self._refine(idx, again, new_picks, assoc, new_pos, new_ax, new)
             for i in idx:
-                if new[i] is not None and new[i].found:  # type: ignore[union-attr]
-                    results[i], picks[i], pos[i], ax[i] = new[i], new_picks[i], new_pos[i], new_ax[i]
+                if (r := new[i]) is not None and r.found:
+                    results[i], picks[i], pos[i], ax[i] = r, new_picks[i], new_pos[i], new_ax[i]
                     if i in self._fits:
                         fits[i] = self._fits[i]
         self._fits = fits
@@ -660,7 +662,7 @@ class Tracker:
             return _misfit_reason(fit.rms_px, s)
         ratio = fit.half_width_mm / m.half_width_mm
         if abs(ratio - 1.0) > s.width_tolerance:
-            return (f"fitted band is {2 * fit.half_width_mm:.2f} mm wide, not about its "
+            return (f"{_FITTED} {2 * fit.half_width_mm:.2f} mm wide, not about its "
                     f"width_mm {2 * m.half_width_mm:g}")
         if held:
             return ""
@@ -680,7 +682,7 @@ class Tracker:
         not a ring; the rig says how far a body may be off its diameter."""
         m, s = self.models[i], self.settings
         if abs(fit.radius_mm - m.radius_mm) > s.diameter_tolerance_mm + _RADIUS_SLACK_MM:
-            return (f"fitted band is {2 * fit.radius_mm:.2f} mm across, not about diameter_mm "
+            return (f"{_FITTED} {2 * fit.radius_mm:.2f} mm across, not about diameter_mm "
                     f"{2 * m.radius_mm:g} (tracker.diameter_tolerance_mm {s.diameter_tolerance_mm:g})")
         return ""
 
@@ -745,11 +747,12 @@ def _carry(last: _Last, linear_mm: F64, linear_axis: F64,
 # The refusals of a fit that say its bands are not the band's shape (the
 # model misfits them, or they make a band too wide or narrow for the rig):
 # :meth:`Tracker._look_again` looks for such a marker again.
-_BLOB_REFUSALS = ("the band model misfits its edges", "fitted band is")
+_MISFIT, _FITTED = "the band model misfits its edges", "fitted band is"
+_BLOB_REFUSALS = (_MISFIT, _FITTED)
 
 
 def _misfit_reason(rms: float, s: TrackerSettings) -> str:
-    return (f"the band model misfits its edges: {rms:.2f} px RMS > {s.max_reprojection_px:g} px "
+    return (f"{_MISFIT}: {rms:.2f} px RMS > {s.max_reprojection_px:g} px "
             "(tracker.max_reprojection_px)")
 
 
