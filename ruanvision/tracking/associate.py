@@ -7,8 +7,9 @@ its own cannot tell them from a ring, the views together can:
 - **epipolar**: the candidates' centres in the chosen views triangulate to a
   point that projects back onto each of them (within a few pixels: the
   rectangle's centre is not exactly the image of the band's centre at a tilt);
-- **size at depth**: each candidate's length along the band is the body's
-  apparent diameter at the triangulated depth;
+- **size at depth**: each candidate's length along the band (its rectangle's,
+  or its blob's where that is nearer) is the body's apparent diameter at the
+  triangulated depth;
 - **reach**: the point is where that marker can be, from the rig's geometry:
   no farther from the base than its arc length along the robot, not above
   the base;
@@ -72,6 +73,13 @@ class Association:
     reasons: tuple[str, ...]  # "" where chosen
 
 
+def _size_ratio(length_px: F64, expected_px: F64) -> F64:
+    """log(length / expected) in units of log(_SIZE_RATIO): within +-1 passes (NaN
+    where the length is unknown)."""
+    with np.errstate(invalid="ignore"):
+        return np.log(np.maximum(length_px, 1e-6) / np.maximum(expected_px, 1e-6)) / math.log(_SIZE_RATIO)
+
+
 def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
                candidates: Sequence[Sequence[BandDetection]]) -> tuple[list[Hypothesis], str]:
     """Every gated hypothesis for one marker, best first, and (when there is
@@ -84,6 +92,7 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
     H = len(combos)
     centres = np.full((C, H, 2), np.nan)
     lengths = np.full((C, H), np.nan)
+    blob_lengths = np.full((C, H), np.nan)
     cut = np.zeros((C, H), dtype=bool)
     for h, picks in enumerate(combos):
         for c, p in enumerate(picks):
@@ -91,6 +100,7 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
                 d = candidates[c][p]
                 centres[c, h] = d.centre_px
                 lengths[c, h] = d.length_px
+                blob_lengths[c, h] = d.blob_length_px
                 cut[c, h] = d.cut_out
     pos, _ = triangulate(cameras, centres)
     score = np.zeros(H)
@@ -108,8 +118,12 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
         tol = _EPIPOLAR_PX + frac * lengths[c, seen]
         depth = cam.to_camera(pos[seen])[:, 2]
         expected = 2.0 * model.radius_mm * float(cam.K[0, 0]) / np.maximum(depth, 1e-6)
-        ratio = np.log(np.maximum(lengths[c, seen], 1e-6) / np.maximum(expected, 1e-6)) / math.log(
-            _SIZE_RATIO)
+        ratio = _size_ratio(lengths[c, seen], expected)
+        # A tilted band's rectangle is an ellipse fitted to the short arc it shows,
+        # its length 0.8-1.3 times the blob's (1.31 times the body's size at that
+        # depth on a Mitsuba scene, its blob 1.04): the nearer of the two counts.
+        by_blob = _size_ratio(blob_lengths[c, seen], expected)
+        ratio = np.where(np.abs(by_blob) < np.abs(ratio), by_blob, ratio)
         # (shorter by up to half for a cut-out band: ratio's log scale stretched below 1)
         ratio = np.where(cut[c, seen] & (ratio < 0), ratio * math.log(_SIZE_RATIO) / math.log(2.0), ratio)
         e_ok = np.isfinite(err) & (err <= tol) & (depth > 0)

@@ -91,6 +91,10 @@ class BandDetection:
     cut_out: bool = False
     # Whether its frame was JPEG-compressed (:func:`jpeg_blocks`).
     jpeg: bool = True
+    # The colour blob's own length (its least-area rectangle's, px): where
+    # ``length_px`` is an ellipse's, fitted to the short arc a tilted band
+    # shows, the blob's extent may say the band's size better (NaN: unknown).
+    blob_length_px: float = math.nan
 
     def with_marker(self, marker: str) -> BandDetection:
         return dataclasses.replace(self, marker=marker)
@@ -1051,7 +1055,8 @@ def _measure(image: np.ndarray, cand: _Candidate, group: ColourGroup, settings: 
     centroid, area = _polygon_centroid(np.vstack([top_pts, bot_pts[::-1]]))
     return BandDetection("", camera, centre, across, length_px, med, angle, corners,
                          area, centroid, edge_pts, edge_kind, edge_group,
-                         np.clip(edge_step, 0.0, 1.0).astype(np.float32), jpeg=jpeg)
+                         np.clip(edge_step, 0.0, 1.0).astype(np.float32), jpeg=jpeg,
+                         blob_length_px=length)
 
 
 def _fit_ellipse(pts: F64) -> tuple[F64, F64, float] | None:
