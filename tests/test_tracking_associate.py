@@ -1,5 +1,6 @@
-"""The views' consistency gates (associate.hypotheses), on bands placed where a
-marker's ring projects: which length the size-at-depth gate reads."""
+"""The views' consistency gates (associate.hypotheses) and the alternatives a
+marker is reported with (associate.associate), on bands placed where a marker's
+ring projects."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ import numpy as np
 import pytest
 
 from ruanvision.geometry.camera import cameras_from_rig
-from ruanvision.tracking.associate import hypotheses
+from ruanvision.tracking.associate import associate, hypotheses
 from ruanvision.tracking.detect import BandDetection
 from ruanvision.tracking.model import marker_models
+from tests.test_tracking_tracker import three_camera_rig
 
 POINT_MM = np.array([5.0, -10.0, 70.0])  # about where seg1 can be
 
@@ -65,3 +67,32 @@ def test_a_blob_too_short_is_not_saved_by_a_rectangle_too_long(setting):
     found, why = hypotheses(cameras, model, cands)
     assert found == []
     assert "not the body's size" in why
+
+
+def test_the_chosen_bands_in_fewer_views_are_not_an_alternative(sim_rig):
+    """Three views whose bands triangulate a little apart pair by pair (the third
+    view's centre 10 px off): the pairs lie 4 mm from where all three meet, but
+    they are the same bands, not another reading of the marker. A different band
+    in one view still is."""
+    rig = three_camera_rig(sim_rig)
+    cameras = cameras_from_rig(rig)
+    models = marker_models(rig)
+    per_view = []
+    for c, cam in enumerate(cameras):
+        z = cam.to_camera(POINT_MM[None])[0, 2]
+        length = 2.0 * models[0].radius_mm * float(cam.K[0, 0]) / z
+        centre = cam.project(POINT_MM[None])[0] + (np.array([10.0, 0.0]) if c == 2 else 0.0)
+        per_view.append([_band(cam, centre, length, length)])
+    hyps, _ = hypotheses(cameras, models[0], per_view)
+    assert max(np.linalg.norm(h.position_mm - hyps[0].position_mm) for h in hyps) > 3.0  # pairs apart
+    nothing: list[BandDetection] = []
+    assoc = associate(cameras, models, [[bands, nothing] for bands in per_view], [0, 1])
+    assert assoc.chosen[0] is not None and assoc.chosen[0].picks == (0, 0, 0)
+    assert assoc.alternatives[0] == ()
+    # Another band in the second view, 4 mm along y in space: that is an alternative.
+    moved = POINT_MM + np.array([0.0, 4.0, 0.0])
+    other = _band(cameras[1], cameras[1].project(moved[None])[0], per_view[1][0].length_px,
+                  per_view[1][0].length_px)
+    views = [[per_view[0], nothing], [[*per_view[1], other], nothing], [per_view[2], nothing]]
+    assoc = associate(cameras, models, views, [0, 1])
+    assert any(a.picks[1] == 1 for a in assoc.alternatives[0])

@@ -152,6 +152,11 @@ def hypotheses(cameras: Sequence[Camera], model: MarkerModel,
     return [], why
 
 
+def _within_picks(a: Hypothesis, h: Hypothesis) -> bool:
+    """Whether every band ``a`` takes is the one ``h`` takes in that view."""
+    return all(p is None or p == q for p, q in zip(a.picks, h.picks, strict=True))
+
+
 def associate(cameras: Sequence[Camera], models: Sequence[MarkerModel],
               candidates: Sequence[Sequence[Sequence[BandDetection]]],
               colour_of: Sequence[int]) -> Association:
@@ -220,7 +225,12 @@ def associate(cameras: Sequence[Camera], models: Sequence[MarkerModel],
                               "markers" if per[m] else "")
             continue
         others = [*best[:m], None, *best[m + 1:]]
+        # The chosen bands seen by fewer of the views are not another reading of
+        # the marker (a view that spoils the fit is dropped there, Tracker._fit):
+        # triangulated from two of three views, one Mitsuba band lay 3-5 mm from
+        # where all three put it, and the marker was reported ambiguous.
         alts = tuple(a for a in per[m] if a is not h and a.n_views >= 2
+                     and not _within_picks(a, h)
                      and np.linalg.norm(a.position_mm - h.position_mm) > _DISTINCT_MM
                      and compatible(m, a, others))
         alternatives.append(alts)
