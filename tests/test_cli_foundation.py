@@ -125,7 +125,7 @@ def test_a_misspelt_command_gets_a_suggestion(capsys):
 def test_an_unknown_rig_name_lists_the_shipped_rigs(capsys):
     err = _usage_error(capsys, "rig", "check", "--rig", "ruan-simm")
     assert "'ruan-simm' is neither a rig file here nor a shipped rig" in err
-    assert "did you mean 'ruan-sim'?" in err and "(shipped: ruan-3seg-sim, ruan-sim)" in err
+    assert "did you mean 'ruan-sim'?" in err and "(shipped: ruan-3seg-sim, ruan-sim, ruan-sim-3cam)" in err
     # a path is left to the loader, which names the file
     code, _out, err = run(capsys, "rig", "check", "--rig", "nowhere/ruan-simm.toml")
     assert code == 2 and "nowhere/ruan-simm.toml: no such rig file" in err

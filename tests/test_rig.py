@@ -3,10 +3,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from ruanvision.errors import RigFileError
-from ruanvision.rig import default_rig_path, load_rig, parse_rig, resolve_rig_path
+from ruanvision.rig import default_rig_path, load_rig, parse_rig, resolve_rig, resolve_rig_path
 
 DATA = Path(__file__).parent / "data"
 
@@ -29,6 +31,21 @@ def test_shipped_rigs_load(sim_rig, sim3_rig):
     assert sim3_rig.robot.spring_angle_deg(3, 0) == pytest.approx(80.0)
     colours = [m.color_rgb for m in sim3_rig.markers]
     assert len(set(colours)) == 3
+
+
+def test_the_three_camera_rig_is_the_sim_rig_and_a_third_camera(sim_rig):
+    rig = resolve_rig("ruan-sim-3cam")
+    assert rig.name == "ruan-sim-3cam"
+    assert rig.camera_names == ("front", "side", "diag")
+    assert rig.cameras[:2] == sim_rig.cameras
+    assert (rig.robot, rig.markers, rig.tracker, rig.sim) == (sim_rig.robot, sim_rig.markers, sim_rig.tracker,
+                                                              sim_rig.sim)
+    diag = rig.cameras[2]
+    R, _ = cv2.Rodrigues(np.array(diag.rvec))
+    centre = -R.T @ np.array(diag.tvec_mm)
+    assert centre == pytest.approx([330.0, -330.0, 150.0], abs=0.01)
+    # It looks at the robot's axis at z = 110 mm.
+    assert np.cross(R[2], np.array([0.0, 0.0, 110.0]) - centre) == pytest.approx([0.0, 0.0, 0.0], abs=0.01)
 
 
 def test_default_rig_is_found_from_any_directory(tmp_path, monkeypatch):

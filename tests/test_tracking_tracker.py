@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from ruanvision.errors import RigFileError, TrackingError
-from ruanvision.geometry.camera import look_at
-from ruanvision.rig import CameraSpec, parse_rig
+from ruanvision.rig import parse_rig, resolve_rig
 from ruanvision.sim.scenes import make_scene, pcc_shape, random_scene
 from ruanvision.tracking import FrameResult, MarkerResult, Tracker
 from tests.tracking_helpers import angle_deg
@@ -111,12 +110,9 @@ def test_noise_and_truncated_images_never_crash(scenes):
 
 
 def three_camera_rig(sim_rig) -> object:
-    """The sim rig plus a third camera looking up at the robot from a diagonal."""
-    rvec, tvec = look_at((330.0, -330.0, 150.0), (0.0, 0.0, 110.0))
-    third = CameraSpec("diag", (1280, 720), ((1500.0, 0.0, 640.0), (0.0, 1500.0, 360.0), (0.0, 0.0, 1.0)),
-                       (-0.05, 0.02, 0.0, 0.0, 0.0), tuple(float(v) for v in rvec),
-                       tuple(float(v) for v in tvec))
-    return dataclasses.replace(sim_rig, cameras=(*sim_rig.cameras, third))
+    """The shipped three-camera rig: the sim rig plus a third camera looking up at
+    the robot from a diagonal (tests/test_rig.py holds it to the sim rig)."""
+    return resolve_rig("ruan-sim-3cam")
 
 
 def test_three_cameras_and_any_two_of_them(sim_rig):
