@@ -311,6 +311,41 @@ def test_a_band_whose_radius_disagrees_with_the_others_is_fitted_again_with_thei
     assert not out["seg1"].found and "mm across" in out["seg1"].reason
 
 
+def test_a_fit_at_the_others_radii_that_misses_a_view_is_not_taken(scenes, monkeypatch):
+    """A band refused for its radius is taken at the other markers' radii only where
+    that fit misses no view's edges by more than a free band's fit does: a tip band
+    cut out of a navy backdrop, held so, was found 1.8 mm off with its other view
+    missed by 0.98 px RMS."""
+    import ruanvision.tracking.tracker as tracker_mod
+
+    scene = scenes[0]
+    truth = {m.name: p for m, p in zip(scene.rig.markers, scene.positions_mm, strict=True)}
+    real = tracker_mod.refine_bands
+
+    def spoil(view_rms_px):
+        def fake(cameras, models, edges, *args, **kwargs):
+            fits = real(cameras, models, edges, *args, **kwargs)
+            if models[0].name != "seg1":
+                return fits
+            f = fits[0]
+            if kwargs["held_radii_mm"][0] is None:  # free: a radius 1.5 mm off
+                fits[0] = dataclasses.replace(f, radius_mm=f.radius_mm + 1.5,
+                                              body_radius_mm=f.body_radius_mm + 1.5)
+            else:  # held at seg2's: one view missed by this much
+                views = dict(f.view_rms_px)
+                views[min(views)] = view_rms_px
+                fits[0] = dataclasses.replace(f, view_rms_px=views)
+            return fits
+        return fake
+
+    monkeypatch.setattr(tracker_mod, "refine_bands", spoil(0.7))
+    seg1 = Tracker(scene.rig).track(scene.images).markers[0]
+    assert seg1.found and np.linalg.norm(seg1.position_mm - truth["seg1"]) < 0.3
+    monkeypatch.setattr(tracker_mod, "refine_bands", spoil(0.8))
+    seg1 = Tracker(scene.rig).track(scene.images).markers[0]
+    assert not seg1.found and "mm across" in seg1.reason
+
+
 def test_held_radii_take_an_optional_sigma_and_refuse_bad_values(sim_rig):
     """A campaign holds (band, body) radii with the rest fit's sigma; without one the
     radii count as exact. A negative or non-finite sigma, or a fourth value, is an error

@@ -53,6 +53,13 @@ _RADIUS_AGREE_MM = 0.5
 # The fit with the others' radii is kept where its misfit is at most this much
 # larger (a factor, and px): the images do not tell the two apart.
 _AGREE_RMS_FACTOR, _AGREE_RMS_PX = 1.15, 0.03
+# ... and where it misses no view's edges by more than this (RMS, px): a fit
+# that needs another's radius is trusted only where it fits as a free band does
+# (the worst view of 405 markers found on the benchmark's Mitsuba and simulator
+# frames at 1280x720: 0.66 px at the 99th percentile). A blue tip band cut out of
+# a navy backdrop, held at the other marker's radius, was found 1.8 mm off with
+# its uncut view missed by 0.98 px.
+_HELD_VIEW_RMS_PX = 0.75
 
 
 def _num(v: float) -> float | None:
@@ -491,7 +498,9 @@ class Tracker:
         only for its radius is fitted again the same way; so is one cut out of
         clutter of its colour whose radius is off the rig's and the others' by
         more than _CUT_RADIUS_MM (but at most _RADIUS_AGREE_MM more): its radius is
-        then theirs. Radii held for the run (a campaign's) have nothing to agree on."""
+        then theirs. A fit with their radii must also fit each view about as well as a
+        free band does (_HELD_VIEW_RMS_PX). Radii held for the run (a campaign's) have
+        nothing to agree on."""
         out = list(fits)
         trusted = {k: (f.radius_mm, f.body_radius_mm) for k, (f, _, why) in enumerate(fits)
                    if f is not None and not why and self.models[idx[k]].name not in self._held}
@@ -525,7 +534,8 @@ class Tracker:
             held = self._fit([i], [picks[k]], fit.centre_mm[None], fit.axis[None], warm=False,
                              held={self.models[i].name: (float(ref[0]), float(ref[1]))})[0]
             if held[0] is not None and not held[2] and \
-                    held[0].rms_px <= _AGREE_RMS_FACTOR * fit.rms_px + _AGREE_RMS_PX:
+                    held[0].rms_px <= _AGREE_RMS_FACTOR * fit.rms_px + _AGREE_RMS_PX and \
+                    max(held[0].view_rms_px.values(), default=math.inf) <= _HELD_VIEW_RMS_PX:
                 out[k] = held
         return out
 
