@@ -55,8 +55,9 @@ _RADIUS_AGREE_MM = 0.5
 _AGREE_RMS_FACTOR, _AGREE_RMS_PX = 1.15, 0.03
 # ... and where it misses no view's edges by more than this (RMS, px): a fit
 # that needs another's radius is trusted only where it fits as a free band does
-# (the worst view of 405 markers found on the benchmark's Mitsuba and simulator
-# frames at 1280x720: 0.66 px at the 99th percentile). A blue tip band cut out of
+# (the worst view of the 404 markers found right on the benchmark's Mitsuba frames
+# at 1280x720, two- and three-camera, and its simulator's at both sizes: 0.63 px at
+# the 99th percentile, 0.93 px at most). A blue tip band cut out of
 # a navy backdrop, held at the other marker's radius, was found 1.8 mm off with
 # its uncut view missed by 0.98 px.
 _HELD_VIEW_RMS_PX = 0.75
