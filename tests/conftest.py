@@ -31,5 +31,11 @@ def sim3_rig() -> Rig:
 
 
 @pytest.fixture(scope="session")
+def sim_3cam_rig() -> Rig:
+    """The sim rig watched by a third camera too (tests/test_rig.py holds it to the sim rig)."""
+    return load_rig(calibration_dir() / "ruan-sim-3cam.toml")
+
+
+@pytest.fixture(scope="session")
 def sim_rig_text() -> str:
     return (calibration_dir() / "ruan-sim.toml").read_text()

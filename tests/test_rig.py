@@ -33,8 +33,9 @@ def test_shipped_rigs_load(sim_rig, sim3_rig):
     assert len(set(colours)) == 3
 
 
-def test_the_three_camera_rig_is_the_sim_rig_and_a_third_camera(sim_rig):
-    rig = resolve_rig("ruan-sim-3cam")
+def test_the_three_camera_rig_is_the_sim_rig_and_a_third_camera(sim_rig, sim_3cam_rig):
+    rig = sim_3cam_rig
+    assert resolve_rig("ruan-sim-3cam") == rig  # by its shipped name too
     assert rig.name == "ruan-sim-3cam"
     assert rig.camera_names == ("front", "side", "diag")
     assert rig.cameras[:2] == sim_rig.cameras

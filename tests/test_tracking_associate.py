@@ -11,7 +11,6 @@ from ruanvision.geometry.camera import cameras_from_rig
 from ruanvision.tracking.associate import associate, hypotheses
 from ruanvision.tracking.detect import BandDetection
 from ruanvision.tracking.model import marker_models
-from tests.test_tracking_tracker import three_camera_rig
 
 POINT_MM = np.array([5.0, -10.0, 70.0])  # about where seg1 can be
 
@@ -69,14 +68,13 @@ def test_a_blob_too_short_is_not_saved_by_a_rectangle_too_long(setting):
     assert "not the body's size" in why
 
 
-def test_the_chosen_bands_in_fewer_views_are_not_an_alternative(sim_rig):
+def test_the_chosen_bands_in_fewer_views_are_not_an_alternative(sim_3cam_rig):
     """Three views whose bands triangulate a little apart pair by pair (the third
     view's centre 10 px off): the pairs lie 4 mm from where all three meet, but
     they are the same bands, not another reading of the marker. A different band
     in one view still is."""
-    rig = three_camera_rig(sim_rig)
-    cameras = cameras_from_rig(rig)
-    models = marker_models(rig)
+    cameras = cameras_from_rig(sim_3cam_rig)
+    models = marker_models(sim_3cam_rig)
     per_view = []
     for c, cam in enumerate(cameras):
         z = cam.to_camera(POINT_MM[None])[0, 2]

@@ -678,6 +678,17 @@ def _tip_band_before_a_disc_of_its_colour():
     return image
 
 
+def _blue_in_the_whole_frame(sim_rig):
+    """The sim rig's blue group, a region of the whole 400x400 drawn frame where a band
+    is 80-110 px long, and the rig's tracker settings searching at full resolution."""
+    from ruanvision.tracking.model import Reach
+
+    groups = colour_groups(marker_models(sim_rig), sim_rig.tracker)
+    blue = next(g for g in groups if g.color_rgb[2] > g.color_rgb[0])
+    region = Reach(np.array([[0.0, 0.0], [399.0, 0.0], [399.0, 399.0], [0.0, 399.0]]), 80.0, 110.0)
+    return blue, region, dataclasses.replace(sim_rig.tracker, search_step_px=1)
+
+
 def test_a_tip_band_before_a_disc_of_its_colour_is_cut_between_the_bodys_silhouettes(sim_rig):
     """The band and the disc are one blob, and opening does not part them (no neck): cut
     between the body's silhouettes from its end, out to a band's thickness, the blob gives
@@ -685,13 +696,9 @@ def test_a_tip_band_before_a_disc_of_its_colour_is_cut_between_the_bodys_silhoue
     closed body masks took the backdrop or part of the clutter with it are in the
     closing note; here they would serve too)."""
     from ruanvision.tracking import detect as d
-    from ruanvision.tracking.model import Reach
 
     image = _tip_band_before_a_disc_of_its_colour()
-    groups = colour_groups(marker_models(sim_rig), sim_rig.tracker)
-    blue = next(g for g in groups if g.color_rgb[2] > g.color_rgb[0])
-    region = Reach(np.array([[0.0, 0.0], [399.0, 0.0], [399.0, 399.0], [0.0, 399.0]]), 80.0, 110.0)
-    settings = dataclasses.replace(sim_rig.tracker, search_step_px=1)
+    blue, region, settings = _blue_in_the_whole_frame(sim_rig)
     colours = d._Colours(image, settings)
     mask = colours.mask(blue)
     # Opening finds no piece of it.
@@ -711,13 +718,9 @@ def test_a_blob_without_the_body_beside_it_is_not_cut_into_a_band(sim_rig):
     """The same disc and band without the body: nothing pale of the body's width touches
     the blob, so nothing is cut out of it (clutter alone is never made a band)."""
     from ruanvision.tracking import detect as d
-    from ruanvision.tracking.model import Reach
 
     image = _tip_band_before_a_disc_of_its_colour()
     image[0:200, 150:250] = 40
-    groups = colour_groups(marker_models(sim_rig), sim_rig.tracker)
-    blue = next(g for g in groups if g.color_rgb[2] > g.color_rgb[0])
-    region = Reach(np.array([[0.0, 0.0], [399.0, 0.0], [399.0, 399.0], [0.0, 399.0]]), 80.0, 110.0)
-    settings = dataclasses.replace(sim_rig.tracker, search_step_px=1)
+    blue, region, settings = _blue_in_the_whole_frame(sim_rig)
     colours = d._Colours(image, settings)
     assert d._strips(colours.mask(blue), colours, region, blue, 1, settings) == []

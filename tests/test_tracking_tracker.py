@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ruanvision.errors import RigFileError, TrackingError
-from ruanvision.rig import parse_rig, resolve_rig
+from ruanvision.rig import parse_rig
 from ruanvision.sim.scenes import make_scene, pcc_shape, random_scene
 from ruanvision.tracking import FrameResult, MarkerResult, Tracker
 from tests.tracking_helpers import angle_deg
@@ -109,14 +109,8 @@ def test_noise_and_truncated_images_never_crash(scenes):
             assert m.reason
 
 
-def three_camera_rig(sim_rig) -> object:
-    """The shipped three-camera rig: the sim rig plus a third camera looking up at
-    the robot from a diagonal (tests/test_rig.py holds it to the sim rig)."""
-    return resolve_rig("ruan-sim-3cam")
-
-
-def test_three_cameras_and_any_two_of_them(sim_rig):
-    rig = three_camera_rig(sim_rig)
+def test_three_cameras_and_any_two_of_them(sim_3cam_rig):
+    rig = sim_3cam_rig
     scene = make_scene(rig, pcc_shape(rig, [15.0, 30.0], [60.0, -150.0], [77.0, 72.0]), seed=5)
     result = Tracker(rig).track(scene.images)
     for i, m in enumerate(result.markers):

@@ -184,6 +184,17 @@ def _pale(hsv: np.ndarray) -> np.ndarray:
     return cv2.inRange(hsv, (0, 0, 60), (255, 70, 255))
 
 
+def _band_closing_px(band_px: float) -> int:
+    """The (odd) size of the disc that closes the body over a band lying across it:
+    about 1.5 ``band_px`` (a band's largest width, px)."""
+    return max(3, 2 * round(0.75 * band_px) + 1)
+
+
+def _closed(mask: np.ndarray, k: int) -> np.ndarray:
+    """``mask`` closed with a disc ``k`` px across."""
+    return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+
+
 class _Colours:
     """The hue and the saturation-and-brightness mask of one (sub)image, computed once."""
 
@@ -213,11 +224,9 @@ class _Colours:
         width: the pale (unsaturated, not dark) pixels closed over 1.5 band widths,
         which fills a band lying across the body but not what lies beyond its
         silhouettes. band_px: a band's largest width in this image's pixels."""
-        k = max(3, 2 * round(0.75 * band_px) + 1)
+        k = _band_closing_px(band_px)
         if k not in self._body:
-            pale = _pale(self.hsv)
-            self._body[k] = cv2.morphologyEx(pale, cv2.MORPH_CLOSE,
-                                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            self._body[k] = _closed(_pale(self.hsv), k)
         return self._body[k]
 
     def around_bright_body(self, box: tuple[int, int, int, int], band_px: float) -> np.ndarray | None:
@@ -226,10 +235,7 @@ class _Colours:
         cloth): there the body is the brighter of the two (:meth:`_brighter`).
         None where the box's pale pixels are all dark or nearly one level."""
         bright = self._brighter(box)
-        if bright is None:
-            return None
-        k = max(3, 2 * round(0.75 * band_px) + 1)
-        return cv2.morphologyEx(bright, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        return None if bright is None else _closed(bright, _band_closing_px(band_px))
 
     def _brighter(self, box: tuple[int, int, int, int]) -> np.ndarray | None:
         """uint8 mask in ``box`` of the pale pixels brighter than Otsu's level between
